@@ -50,6 +50,23 @@ lowers the discharge power; after ignition (C < 0, the motors absorbing
 engine torque) moving C toward 0 lowers the charging power. When the shift
 cannot help, only the scale is left, and then the ring torque must drop.
 
+Which power is limited (``rule``)
+---------------------------------
+``"net"``        only the sum P1 + P2 (what the battery terminals physically
+                 see) is held within the limits, as above.
+``"per_motor"``  before the net rule, each motor's *own* electrical power is
+                 held within [−charge_max_W, +discharge_max_W]: its torque is
+                 scaled toward zero until it is (MG1 generating while the ring
+                 turns it backwards meets the charge limit; MG2 motoring meets
+                 the discharge limit). An ECU that cannot rely on the other
+                 inverter's power arriving in the same instant (the motors'
+                 torque responses differ, either inverter may trip) limits each
+                 machine so that the battery survives the other's absence. It is
+                 the rule under which a 15 kW charge limit slows the study's
+                 start and a 25 kW one does not (docs/diagnosis.md); the net
+                 bus power before ignition is a *discharge*, so under the net
+                 rule a charge limit can hardly bind while cranking.
+
 ``info`` returned with the torques:
 ``active``       the battery limit if it was active ("charge_limit" /
                  "discharge_limit"), else the first active envelope
@@ -140,8 +157,34 @@ def _solve(g, x_ok, r_ok, x_bad, r_bad, tol_W):
     return x_ok, r_ok, n
 
 
+RULES = ("per_motor", "net")
+
+
+def limit_one_motor(T, power_of, charge_max_W, discharge_max_W, tol_W=1.0):
+    """Torque of one motor scaled toward 0 so its own electrical power [W] lies in
+    [−charge_max_W, +discharge_max_W]. ``power_of(T) -> P_W``. Returns (T, P_W, active)
+    with active "charge_limit" / "discharge_limit" / None, and the number of evaluations."""
+    P = power_of(T)
+    if -charge_max_W <= P <= discharge_max_W:
+        return T, P, None, 1
+    if P > discharge_max_W:
+        limit, viol = "discharge_limit", (lambda q: q - discharge_max_W)
+    else:
+        limit, viol = "charge_limit", (lambda q: -charge_max_W - q)
+
+    def at(k):
+        q = power_of(k * T)
+        return viol(q), (k * T, q)
+    r0 = at(0.0)
+    if r0[0] > 0.0:                  # idle losses alone exceed the limit: no torque at all
+        return 0.0, r0[1][1], limit, 2
+    k, r, n = _solve(at, 0.0, r0, 1.0, (viol(P), (T, P)), tol_W)
+    return r[1][0], r[1][1], limit, n + 2
+
+
 def limit_motor_torques(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V,
-                        charge_max_W, discharge_max_W, i1=I1_DEFAULT, i2=I2_DEFAULT, *, tol_W=1.0):
+                        charge_max_W, discharge_max_W, i1=I1_DEFAULT, i2=I2_DEFAULT, *, tol_W=1.0,
+                        rule="net"):
     """Limit (T1, T2) [N·m] by the motor envelopes, then by the battery power limits.
 
     omega1, omega2: MG1/MG2 rotor speeds [rad/s]; u_dc_V: present bus voltage;
@@ -157,6 +200,8 @@ def limit_motor_torques(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V,
         raise ValueError("limit_motor_torques: charge_max_W and discharge_max_W are magnitudes (>= 0)")
     if tol_W <= 0.0:
         raise ValueError("limit_motor_torques: tol_W must be positive")
+    if rule not in RULES:
+        raise ValueError(f"limit_motor_torques: rule {rule!r} is not one of {', '.join(RULES)}")
 
     t1m, p1f = _at_speed(mg1, omega1, u_dc_V)
     t2m, p2f = _at_speed(mg2, omega2, u_dc_V)
@@ -168,13 +213,22 @@ def limit_motor_torques(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V,
     if T2 != T2_cmd:
         constraints.append("mg2_envelope")
 
-    P1, P2 = p1f(T1), p2f(T2)
+    per_motor = []
+    if rule == "per_motor":
+        T1, P1, a1, n1 = limit_one_motor(T1, p1f, charge_max_W, discharge_max_W, tol_W)
+        T2, P2, a2, n2 = limit_one_motor(T2, p2f, charge_max_W, discharge_max_W, tol_W)
+        per_motor = [f"mg{k}_{a}" for k, a in ((1, a1), (2, a2)) if a]
+    else:
+        P1, P2 = p1f(T1), p2f(T2)
     P = P1 + P2
     D0, C0 = ring_torque_Nm(T1, T2, i1, i2), carrier_torque_Nm(T1, T2, i1, i2)
-    info = {"active": None, "constraints": (), "P_W": P, "P1_W": P1, "P2_W": P2,
+    if per_motor:
+        constraints = per_motor + constraints
+    info = {"_per_motor_limits": (p1f, p2f, charge_max_W, discharge_max_W) if rule == "per_motor" else None,"active": None, "constraints": (), "P_W": P, "P1_W": P1, "P2_W": P2,
             "ring_torque_Nm": D0, "carrier_torque_Nm": C0,
             "ring_torque_cmd_Nm": D0, "carrier_torque_cmd_Nm": C0,
-            "shift": 0.0, "scale": 1.0, "feasible": True, "evaluations": 2}
+            "shift": 0.0, "scale": 1.0, "feasible": True, "evaluations": 2,
+            "per_motor": tuple(per_motor)}
 
     if P > discharge_max_W:
         limit = "discharge_limit"
@@ -189,6 +243,7 @@ def limit_motor_torques(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V,
     else:
         info["constraints"] = tuple(constraints)
         info["active"] = constraints[0] if constraints else None
+        info.pop("_per_motor_limits", None)
         return T1, T2, info
 
     constraints.insert(0, limit)
@@ -234,8 +289,14 @@ def limit_motor_torques(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V,
 
 def _finish(point, i1, i2, info, constraints, shift, scale, evals):
     T1, T2, P1, P2 = point
+    lims = info.get("_per_motor_limits")
+    if lims is not None:             # the net rule's shift may push one motor past its own limit again
+        T1, P1, _, n1 = limit_one_motor(T1, lims[0], lims[2], lims[3])
+        T2, P2, _, n2 = limit_one_motor(T2, lims[1], lims[2], lims[3])
+        evals += n1 + n2
     info.update(active=constraints[0], constraints=tuple(constraints), P_W=P1 + P2, P1_W=P1, P2_W=P2,
                 ring_torque_Nm=ring_torque_Nm(T1, T2, i1, i2),
                 carrier_torque_Nm=carrier_torque_Nm(T1, T2, i1, i2),
                 shift=shift, scale=scale, evaluations=evals)
+    info.pop("_per_motor_limits", None)
     return T1, T2, info

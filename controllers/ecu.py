@@ -42,6 +42,7 @@ class EcuConfig:
     derivative_filter_s: float
     speed_filter_s: float = 0.01     # low-pass of the crank speed the mode sequence decides on
     ring_priority: bool = False      # MG1 at its envelope: MG2 re-split to keep the ring torque
+    limit_rule: str = "net"          # which power the battery limits hold: "net" bus or "per_motor"
 
 
 class FilteredDerivative:
@@ -145,11 +146,12 @@ class ECU:
         pred = [c + (e - c) * d for c, e, d in zip(cmd, self.t_est, decay)]
         w_next = (w1 + a1 * ts, w2 + a2 * ts)
         limits = self.power_limits_W()
-        if p_bus_W is not None and far_inside(p_bus_W, pred, w_next, self.t_est, (w1, w2), limits):
+        if p_bus_W is not None and far_inside(p_bus_W, pred, w_next, self.t_est, (w1, w2), limits,
+                                              each=self.cfg.limit_rule == "per_motor"):
             return cmd[0], cmd[1], why
         l1, l2, active = self.limit_torques(pred[0], pred[1], w_next[0], w_next[1], self.mg1, self.mg2,
                                             u_dc_V, *limits)
-        if active in ("charge_limit", "discharge_limit"):
+        if active is not None and active.endswith(("charge_limit", "discharge_limit")):
             cmd = [saturate((l - e * d) / (1.0 - d), m.max_torque_Nm(w, u_dc_V))
                    for l, e, d, m, w in zip((l1, l2), self.t_est, decay, mg, (w1, w2))]
             why = active
@@ -164,14 +166,20 @@ class ECU:
         return p1 + max(-d, min(d, t1 - p1)), p2 + max(-d, min(d, t2 - p2))
 
 
-def far_inside(p_meas_W, t_next, w_next, t_now, w_now, limits, margin=0.8, slack_W=3000.0) -> bool:
+def far_inside(p_meas_W, t_next, w_next, t_now, w_now, limits, margin=0.8, slack_W=3000.0,
+               each: bool = False) -> bool:
     """Conservative screen: True when the power at the next sample certainly stays within the
     battery limits, so the limit search can be skipped. The change of mechanical power is
     counted twice (losses change with it) plus a fixed slack for the copper/inverter losses of
-    a torque change, against 80 % of each limit."""
+    a torque change, against 80 % of each limit. With ``each`` (the per-motor rule) every
+    motor's own predicted power, its mechanical power with 30 % for losses plus the slack,
+    must also lie inside 80 % of both limits."""
     dp = abs(sum(t * w for t, w in zip(t_next, w_next)) - sum(t * w for t, w in zip(t_now, w_now)))
     bound = 2.0 * dp + slack_W
     charge_max, discharge_max = limits
+    if each and any(1.3 * abs(t * w) + slack_W >= margin * min(charge_max, discharge_max)
+                    for t, w in zip(t_next, w_next)):
+        return False
     return p_meas_W + bound < margin * discharge_max and p_meas_W - bound > -margin * charge_max
 
 
@@ -179,11 +187,12 @@ def saturate(t: float, limit: float) -> float:
     return max(-limit, min(limit, t))
 
 
-def battery_aware_limit(t1, t2, w1, w2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W, *, i1, i2):
+def battery_aware_limit(t1, t2, w1, w2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W, *, i1, i2,
+                        rule: str = "net"):
     """Envelope saturation, then the battery power limit (rule in bodies.power_limit:
     the ring torque is protected, the cranking torque gives way first).
     Returns (T_MG1, T_MG2, name of the active constraint or None)."""
     from bodies.power_limit import limit_motor_torques
     a, b, info = limit_motor_torques(t1, t2, w1, w2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
-                                     i1=i1, i2=i2)
+                                     i1=i1, i2=i2, rule=rule)
     return a, b, info["active"]

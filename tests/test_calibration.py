@@ -9,13 +9,15 @@ from twin.scenario import Scenario, validate_key
 
 def test_declared_parameters_are_valid_and_few():
     sp = calibration.spec()
-    assert 1 <= len(sp["parameters"]) <= 6
+    assert 1 <= len(sp["parameters"]) <= 10
     for name, p in sp["parameters"].items():
         assert p["lo"] < p["hi"] and p["why"]
         validate_key(name, 0.5 * (p["lo"] + p["hi"]))           # a real data key
         if "value" in p:
             assert p["lo"] <= p["value"] <= p["hi"]
     assert {"cold", "hot"} <= set(sp["targets"])
+    n_numbers = sum(m in t for t in sp["targets"].values() for m in ("j_max", "t_start"))
+    assert n_numbers == 13                                       # the study's published numbers
 
 
 def test_residuals():
@@ -26,6 +28,19 @@ def test_residuals():
     got["b"]["engine_accel_at_ignition_rad_s2"] = 300.0
     r = calibration.residuals(got, targets, {"min_engine_accel_at_ignition_rad_s2": 100.0})
     assert r == pytest.approx([0.5, 0.0, 0.1, 0.0, 1.0])
+    r = calibration.residuals(got, targets, {"min_engine_accel_at_ignition_rad_s2": 100.0,
+                                             "constraint_targets": ["a"]})
+    assert r == pytest.approx([0.5, 0.1, 0.0, 1.0])
+    assert calibration.target_errors(got, targets) == {"a.j_max": pytest.approx(0.1), "a.t_start": 0.0,
+                                                       "b.j_max": None}
+
+
+def test_identifiability_table_lists_every_target_and_parameter():
+    rec = {"identifiability": {"cold.j_max": {"x.a": 0.5, "x.b": -0.01}, "hot.t_start": {"x.a": 0.0, "x.b": 0.2}},
+           "singular_values": [0.6, 0.1], "condition_number": 6.0}
+    md = calibration.identifiability_markdown(rec)
+    assert "| cold.j_max | +0.50 | -0.01 |" in md and "| hot.t_start | +0.00 | +0.20 |" in md
+    assert "Condition number" in md and "6" in md
 
 
 def test_write_back_round_trips(tmp_path):

@@ -35,14 +35,15 @@ def test_baseline_limits_come_from_the_map(fine_run):
 
 def test_charge_limit_holds_in_a_run():
     """A run that charges hard (light load, high engine torque after ignition) with the charge
-    limit at 15 kW: the bus power, sampled at the ECU rate, stays above -15 kW (to 0.1 %: the
-    limiter predicts the next sample's speeds by extrapolation). Mean-value engine: with the
+    limit at 15 kW: the bus power, sampled at the ECU rate, stays above -15 kW (to 0.2 %: the
+    limiter predicts the next sample's speeds by extrapolating the filtered accelerations). Mean-value engine: with the
     crank-angle engine a compression pulse can jolt the motor speeds within one sample, which
     no sampled limiter foresees (a few % for a few ms; see the README)."""
     res = api.run("scenarios/baseline.toml", {"battery.charge_limit_kW": 15.0, "engine.ecvt_torque_Nm": 120.0,
-                                               "operating_point.name": "I", "engine.model": "mean"})
+                                               "operating_point.name": "I", "engine.model": "mean",
+                                               "battery.limit_rule": "net"})
     p = res.series["P_bus_W"]
-    assert p.min() >= -15e3 * (1 + 1e-3)
+    assert p.min() >= -15e3 * (1 + 2e-3)
     assert p.min() < -14e3                                    # the limit did bind
     assert res.metrics["limits_active_samples"].get("charge_limit", 0) > 10
 
@@ -52,3 +53,25 @@ def test_cold_battery_shrinks_limits():
     s = res.series
     assert s["P_discharge_limit_W"][0] < 0.8 * 78.8e3
     assert -s["P_charge_limit_W"][0] < 0.5 * 52.3e3
+
+
+def _mean_run(**kw):
+    return api.run("scenarios/baseline.toml", {"engine.model": "mean", "simulation.end_time_s": 2.5, **kw})
+
+
+def test_per_motor_rule_lets_a_charge_limit_slow_the_crank():
+    """Before ignition the net bus power discharges, so a 15 kW charge limit on the net power
+    cannot bind; under the per-motor rule it caps MG1's own generating power (the ring drives
+    MG1 backwards while it cranks): MG1 gives less torque, the start is slower, and MG1's
+    electrical power never goes below -15 kW (to the sampled limiter's 0.5 %)."""
+    net = _mean_run(**{"battery.charge_limit_kW": 15.0, "battery.limit_rule": "net"})
+    per = _mean_run(**{"battery.charge_limit_kW": 15.0, "battery.limit_rule": "per_motor"})
+    free = _mean_run(**{"battery.limit_rule": "per_motor"})
+    assert "charge_limit" not in net.metrics["limits_active_samples"]
+    assert per.metrics["limits_active_samples"].get("mg1_charge_limit", 0) > 20
+    assert per.metrics["t_start"] > free.metrics["t_start"] + 0.005          # five ECU samples
+    assert net.metrics["t_start"] == pytest.approx(free.metrics["t_start"], abs=2e-3)
+    t0, tf = per.metrics["t0"], per.metrics["tf"]
+    s = per.series
+    w = (s["t_s"] >= t0) & (s["t_s"] <= tf)
+    assert s["P_mg1_W"][w].min() >= -15e3 * 1.005

@@ -195,3 +195,39 @@ def test_cost_per_ecu_sample(motors):
         out[label] = (time.perf_counter() - t0) / n * 1e6
     print("µs per ECU sample:", {k: round(v, 1) for k, v in out.items()})
     assert max(out.values()) < 1000.0            # generous bound for slow CI machines
+
+
+def test_per_motor_rule_holds_each_motor_within_the_limits(motors):
+    """The ring turns MG1 backwards while it cranks: MG1 generates ~20 kW while MG2 draws more,
+    so the net bus power discharges and a 15 kW charge limit on the net power is idle. The
+    per-motor rule caps MG1's own generating power at 15 kW (MG1's torque scaled down, MG2's
+    untouched) and names the constraint."""
+    mg1, mg2 = motors
+    w1, w2 = sun_speeds(95.0, 5.0)                  # ~27 km/h ring speed, crank just turning
+    T1c, T2c = 90.0, 120.0
+    assert mg1.electrical_power_W(T1c, w1, U_DC) < -15e3 < 0 < total_power(mg1, mg2, T1c, T2c, w1, w2)
+    T1, T2, info = limit_motor_torques(T1c, T2c, w1, w2, mg1, mg2, U_DC, 15e3, 78.8e3)
+    assert (T1, T2) == (T1c, T2c) and info["active"] is None
+    T1, T2, info = limit_motor_torques(T1c, T2c, w1, w2, mg1, mg2, U_DC, 15e3, 78.8e3, rule="per_motor")
+    assert info["active"] == "mg1_charge_limit" and info["per_motor"] == ("mg1_charge_limit",)
+    assert T2 == T2c and 0.0 < T1 < T1c
+    assert -15e3 - 1.0 <= mg1.electrical_power_W(T1, w1, U_DC) <= -15e3 + 1.0
+    assert info["P1_W"] == pytest.approx(mg1.electrical_power_W(T1, w1, U_DC), rel=1e-12)
+
+
+@pytest.mark.parametrize("charge_W, discharge_W", [(5e3, 78.8e3), (52.3e3, 8e3), (3e3, 4e3)])
+def test_per_motor_rule_never_exceeds_either_limit(motors, charge_W, discharge_W):
+    mg1, mg2 = motors
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        wR, wC = rng.uniform(-50, 200), rng.uniform(-20, 150)
+        w1, w2 = sun_speeds(wR, wC)
+        T1, T2, info = limit_motor_torques(*rng.uniform(-120, 120, 2) * (1, 2.5), w1, w2, mg1, mg2, U_DC,
+                                           charge_W, discharge_W, rule="per_motor")
+        for P in (info["P1_W"], info["P2_W"], info["P_W"]):
+            assert -charge_W - 1.0 <= P <= discharge_W + 1.0
+
+
+def test_unknown_rule_is_refused(motors):
+    with pytest.raises(ValueError, match="rule"):
+        limit_motor_torques(0.0, 0.0, 10.0, 10.0, *motors, U_DC, 1e4, 1e4, rule="sum")

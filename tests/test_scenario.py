@@ -75,3 +75,31 @@ def test_shipped_scenarios_load():
     assert {k: v for k, v in hot.explicit().items() if k != "engine.coolant_temp_C"} == \
         {k: v for k, v in base.explicit().items() if k != "engine.coolant_temp_C"}   # only the coolant differs
     assert bench["vehicle.dynamometer"] and bench["operating_point.ring_speed_rad_s"] == 27.0
+
+
+def test_condition_point_boundary_shape():
+    """A-I shape parameters: the reference point keeps its listed speed-scaled torque whatever
+    the tilt; a positive tilt makes the low-speed points heavier and the high-speed ones lighter;
+    the speed scale moves every point along the speed axis."""
+    from twin.scenario import boundary_torque_Nm, condition_point
+    assert boundary_torque_Nm(20.0, 140.0, 20.0, 0.7, 1.3) == pytest.approx(98.0)
+    assert boundary_torque_Nm(10.0, 180.0, 20.0, 1.0, 1.0) == pytest.approx(360.0)
+    assert boundary_torque_Nm(40.0, 70.0, 20.0, 1.0, 0.0) == pytest.approx(70.0)
+    base = {"data.condition_points.boundary_tilt": 0.0, "data.condition_points.speed_scale": 1.0,
+            "data.condition_points.ring_torque_scale": 1.0}
+    pts = Scenario.from_dict({}).component("condition_points")
+    for name in "ACI":
+        sc = Scenario.from_dict({"operating_point": {"name": name}}).with_overrides(base)
+        assert condition_point(sc) == pytest.approx((pts[name]["speed_km_h"] / 3.6, pts[name]["ring_torque_Nm"]))
+    tilted = {**base, "data.condition_points.boundary_tilt": 1.0, "data.condition_points.speed_scale": 1.5}
+    d = {n: condition_point(Scenario.from_dict({"operating_point": {"name": n}}).with_overrides(tilted)) for n in "ACI"}
+    assert d["C"][1] == pytest.approx(pts["C"]["ring_torque_Nm"])
+    assert d["A"][1] > pts["A"]["ring_torque_Nm"] and d["I"][1] < pts["I"]["ring_torque_Nm"]
+    assert d["A"][0] == pytest.approx(1.5 * pts["A"]["speed_km_h"] / 3.6)
+
+
+def test_limit_rule_is_a_checked_choice():
+    sc = Scenario.from_dict({}).with_overrides({"battery.limit_rule": "net"})
+    assert sc["battery.limit_rule"] == "net"
+    with pytest.raises(ScenarioError, match="battery.limit_rule"):
+        Scenario.from_dict({}).with_overrides({"battery.limit_rule": "sum"})

@@ -59,11 +59,12 @@ def residuals(achieved: dict, targets: dict, constraints: dict | None = None) ->
     or never started counts as an error of 1 (100 %) on each of its metrics. Constraints add
     one-sided penalties: ``min_engine_accel_at_ignition_rad_s2`` keeps the calibrated start
     from being marginal (an engine creeping up to its ignition speed makes t_start hinge on
-    round-off)."""
+    round-off), on the targets named in ``constraint_targets`` (default: all)."""
     r = []
-    a_min = (constraints or {}).get("min_engine_accel_at_ignition_rad_s2")
+    constraints = constraints or {}
+    a_min = constraints.get("min_engine_accel_at_ignition_rad_s2")
     if a_min:
-        for name in targets:
+        for name in constraints.get("constraint_targets", list(targets)):
             a = achieved.get(name, {}).get("engine_accel_at_ignition_rad_s2")
             r.append(1.0 if a is None else max(0.0, (a_min - a) / a_min))
     for name, tgt in targets.items():
@@ -74,6 +75,17 @@ def residuals(achieved: dict, targets: dict, constraints: dict | None = None) ->
             v = got.get(metric)
             r.append(1.0 if v is None or not math.isfinite(v) else (v - tgt[metric]) / tgt[metric])
     return r
+
+
+def target_errors(achieved: dict, targets: dict) -> dict[str, float]:
+    """{"<target>.<metric>": relative error} of the target metrics (None where the run gave none)."""
+    out = {}
+    for name, tgt in targets.items():
+        for metric in ("j_max", "t_start"):
+            if metric in tgt:
+                v = achieved.get(name, {}).get(metric)
+                out[f"{name}.{metric}"] = None if v is None else (v - tgt[metric]) / tgt[metric]
+    return out
 
 
 class Objective:
@@ -89,6 +101,10 @@ class Objective:
         return dict(zip(self.names, map(float, x)))
 
     def run_many(self, us: list[np.ndarray]) -> list[float]:
+        return [float(np.sum(np.square(r))) for r in self.residual_many(us)]
+
+    def residual_many(self, us: list[np.ndarray]) -> list[np.ndarray]:
+        """Residual vectors of many parameter points, all their target runs in one parallel batch."""
         jobs = []
         for u in us:
             vals = self.values(u)
@@ -103,36 +119,60 @@ class Objective:
                 k += 1
         out = []
         for u, ach in zip(us, per_point):
-            r = residuals(ach, self.targets, self.constraints)
+            r = np.asarray(residuals(ach, self.targets, self.constraints))
             f = float(np.sum(np.square(r)))
             self.history.append({"values": self.values(u), "achieved": ach, "objective": f})
             if self.history_path is not None:          # one JSON line per evaluation, as it finishes
                 with self.history_path.open("a") as fh:
                     fh.write(json.dumps(self.history[-1], default=str) + "\n")
             self.log(f"  eval {len(self.history):3d}: objective {f:.4g}  max |rel err| {max(map(abs, r)):.3f}")
-            out.append(f)
+            out.append(r)
         return out
+
+    def jacobian(self, u: np.ndarray, r0: np.ndarray, step: float) -> np.ndarray:
+        """Forward-difference Jacobian d(residual)/d(u) in the unit cube, the n perturbed points
+        in one parallel batch (stepping backwards at the upper bound)."""
+        pts, steps = [], []
+        for i in range(len(u)):
+            h = step if u[i] + step <= 1.0 else -step
+            e = u.copy()
+            e[i] += h
+            pts.append(e)
+            steps.append(h)
+        rs = self.residual_many(pts)
+        return np.column_stack([(r - r0) / h for r, h in zip(rs, steps)])
 
     def __call__(self, u: np.ndarray) -> float:
         return self.run_many([u])[0]
 
 
-def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start: int = 12,
-              maxfev: int = 60, write: bool = True, log=print,
-              history: Path | None = Path("results") / "calibration" / "history.jsonl") -> dict:
-    """Fit the declared parameters; every evaluation is appended to ``history`` (JSON lines)
-    as it finishes, so an interrupted calibration loses nothing it computed."""
+def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start: int = 40,
+              maxfev: int = 25, write: bool = True, log=print, fd_step: float = 0.03,
+              history: Path | None = Path("results") / "calibration" / "history.jsonl",
+              finish_from: Path | None = None) -> dict:
+    """Fit the declared parameters: a Latin-hypercube global start (``n_start`` points plus the
+    current values), then a bounded trust-region least-squares refinement (scipy's
+    ``least_squares``, forward-difference Jacobians whose points run in parallel) from the best
+    start point. Every evaluation is appended to ``history`` (JSON lines) as it finishes, so an
+    interrupted calibration loses nothing it computed. The record holds, per target, the value
+    achieved and its error, and the identifiability table: the Jacobian of every target's
+    relative error with respect to every parameter over its full range, at the fit, with its
+    singular values and condition number.
+
+    ``finish_from``: a history file of an earlier (interrupted) calibration: no search, the
+    best evaluation logged there is taken as the fit, its identifiability Jacobian computed and
+    the record written."""
     from concurrent.futures import ProcessPoolExecutor
     import multiprocessing as mp
-    from scipy.optimize import minimize
+    from scipy.optimize import least_squares
     from scipy.stats import qmc
 
     sp = spec(path)
     params, targets = sp.get("parameters", {}), sp.get("targets", {})
     if not params or not targets:
         raise ScenarioError(f"{path}: no [parameters] or [targets] to calibrate")
-    if len(params) > 6:
-        raise ScenarioError(f"{path}: {len(params)} parameters declared; calibrate at most 6")
+    if len(params) > 10:
+        raise ScenarioError(f"{path}: {len(params)} parameters declared; calibrate at most 10")
     names = list(params)
     from .scenario import validate_key
     for n in names:
@@ -143,36 +183,103 @@ def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start
         if not a < b:
             raise ScenarioError(f"{path}: parameter {n}: need lo < hi")
     t0 = time.perf_counter()
-    workers = workers or min(mp.cpu_count(), 2 * len(targets))
+    workers = workers or mp.cpu_count()
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
         if history is not None:
             history.parent.mkdir(parents=True, exist_ok=True)
             log(f"evaluations logged to {history}")
         obj = Objective(names, lo, hi, targets, pool, log, sp.get("constraints"), history)
-        start = [np.array([(params[n].get("value", 0.5 * (a + b)) - a) / (b - a)
+        if finish_from is not None:
+            return _finish_record(path, sp, obj, _read_history(finish_from, names), fd_step, t0, write, log,
+                                  f"best of {finish_from} (interrupted search)")
+        start = [np.array([min(1.0, max(0.0, (params[n].get("value", 0.5 * (a + b)) - a) / (b - a)))
                            for n, a, b in zip(names, lo, hi)])]
         start += list(qmc.LatinHypercube(d=len(names), seed=7).random(n_start))
-        log(f"calibrating {len(names)} parameters on {len(targets)} targets: {n_start + 1} start points")
-        f_start = obj.run_many(start)
-        u0 = start[int(np.argmin(f_start))]
-        log("Nelder-Mead from the best start point")
-        res = minimize(obj, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(names),
-                       options={"maxfev": maxfev, "xatol": 1e-3, "fatol": 1e-5, "initial_simplex": None})
-    best = min(obj.history, key=lambda h: h["objective"])
+        log(f"calibrating {len(names)} parameters on {sum(len([m for m in t if m in ('j_max', 't_start')]) for t in targets.values())} "
+            f"target numbers ({len(targets)} runs per evaluation): {n_start + 1} start points")
+        r_start = obj.residual_many(start)
+        f_start = [float(np.sum(np.square(r))) for r in r_start]
+        k0 = int(np.argmin(f_start))
+        memo = {"u": start[k0], "r": r_start[k0]}
+
+        def fun(u):
+            if not np.array_equal(u, memo["u"]):
+                memo["u"], memo["r"] = u.copy(), obj.residual_many([u])[0]
+            return memo["r"]
+
+        def jac(u):
+            return obj.jacobian(u, fun(u), fd_step)
+
+        log("trust-region least squares from the best start point")
+        res = least_squares(fun, start[k0], jac=jac, bounds=(0.0, 1.0), method="trf",
+                            max_nfev=maxfev, x_scale=1.0, xtol=1e-4, ftol=1e-5)
+        return _finish_record(path, sp, obj, obj.history, fd_step, t0, write, log,
+                              f"Latin hypercube ({n_start}) + trust-region least squares (scipy, {res.nfev} steps)",
+                              scipy_message=str(res.message))
+
+
+def _read_history(path: Path, names: list[str]) -> list[dict]:
+    """Evaluations of a history file (JSON lines) whose parameters are the declared ones."""
+    out = []
+    for line in Path(path).read_text().splitlines():
+        try:
+            h = json.loads(line)
+        except json.JSONDecodeError:          # a line cut by the interruption
+            continue
+        if set(h.get("values", {})) == set(names):
+            out.append(h)
+    if not out:
+        raise ScenarioError(f"{path}: no complete evaluation of the declared parameters")
+    return out
+
+
+def _finish_record(path, sp, obj, history, fd_step, t0, write, log, optimizer, scipy_message=""):
+    """Best evaluation of ``history`` -> identifiability Jacobian there -> record (-> file)."""
+    names, lo, hi = obj.names, obj.lo, obj.hi
+    targets = sp["targets"]
+    best = min(history, key=lambda h: h["objective"])
+    before = history[0]["achieved"]
+    u_best = np.array([(best["values"][n] - a) / (b - a) for n, a, b in zip(names, lo, hi)])
+    log("identifiability: Jacobian at the fit")
+    r_best = np.asarray(residuals(best["achieved"], targets, sp.get("constraints")))
+    J = obj.jacobian(u_best, r_best, fd_step)
+    n_con = len(r_best) - len(target_errors(best["achieved"], targets))
+    J_t = J[n_con:]                                     # the target rows (constraints first)
+    sv = np.linalg.svd(J_t, compute_uv=False)
+    rows = list(target_errors(best["achieved"], targets))
     record = {
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "objective": best["objective"], "evaluations": len(obj.history),
-        "wall_s": time.perf_counter() - t0, "optimizer": f"Latin hypercube ({n_start}) + Nelder-Mead",
+        "objective": best["objective"], "evaluations": len(obj.history) + (len(history) if history is not obj.history else 0),
+        "wall_s": time.perf_counter() - t0,
+        "optimizer": optimizer,
         "targets": {k: {m: v for m, v in t.items() if m != "overrides"} for k, t in targets.items()},
         "constraints": dict(sp.get("constraints", {})),
         "achieved": best["achieved"],
-        "relative_error": {f"{k}.{m}": (best["achieved"][k].get(m, math.nan) - t[m]) / t[m]
-                           for k, t in targets.items() for m in ("j_max", "t_start") if m in t
-                           and best["achieved"][k].get(m) is not None},
+        "before": before,
+        "relative_error": {k: v for k, v in target_errors(best["achieved"], targets).items() if v is not None},
+        "identifiability": {row: {n: float(J_t[i, j]) for j, n in enumerate(names)} for i, row in enumerate(rows)},
+        "singular_values": [float(x) for x in sv],
+        "condition_number": float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf,
     }
     if write:
         write_file(path, sp, best["values"], record)
-    return {"values": best["values"], "record": record, "scipy": str(res.message)}
+    return {"values": best["values"], "record": record, "scipy": scipy_message}
+
+
+def identifiability_markdown(record: dict) -> str:
+    """The identifiability table as Markdown: d(relative error of target)/d(parameter over its range)."""
+    ident = record.get("identifiability") or {}
+    if not ident:
+        return ""
+    names = list(next(iter(ident.values())))
+    short = [n.split(".")[-1] for n in names]
+    lines = ["| target | " + " | ".join(short) + " |", "|---" * (len(names) + 1) + "|"]
+    for row, d in ident.items():
+        lines.append(f"| {row} | " + " | ".join(f"{d[n]:+.2f}" for n in names) + " |")
+    lines.append("")
+    lines.append(f"Condition number of the scaled Jacobian: {record.get('condition_number', math.nan):.3g}; "
+                 "singular values " + ", ".join(f"{x:.3g}" for x in record.get("singular_values", [])) + ".")
+    return "\n".join(lines) + "\n"
 
 
 def _toml_value(v) -> str:
@@ -182,6 +289,8 @@ def _toml_value(v) -> str:
         return repr(float(v)) if isinstance(v, float) else str(v)
     if isinstance(v, str):
         return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
         return "{ " + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
     raise TypeError(v)
@@ -208,7 +317,10 @@ def write_file(path: Path, sp: dict, values: dict, record: dict) -> None:
     out.append("\n[result]\n# record of the last calibration (achieved values are this twin's, at the fitted values)\n")
     for k in ("date", "optimizer", "objective", "evaluations", "wall_s"):
         out.append(f"{k} = {_toml_value(record[k])}\n")
-    for k in ("targets", "constraints", "achieved", "relative_error"):
+    if "singular_values" in record:
+        out.append(f"singular_values = [{', '.join(_toml_value(float(x)) for x in record['singular_values'])}]\n")
+        out.append(f"condition_number = {_toml_value(float(record['condition_number']))}\n")
+    for k in ("targets", "constraints", "achieved", "before", "relative_error", "identifiability"):
         if not record.get(k):
             continue
         out.append(f"\n[result.{k}]\n")

@@ -61,7 +61,8 @@ def cmd_study(args) -> int:
 def cmd_calibrate(args) -> int:
     from .calibration import CALIBRATION_FILE, calibrate
     out = calibrate(workers=args.workers, n_start=args.starts, maxfev=args.maxfev, write=not args.dry_run,
-                    log=lambda s: print(s, file=sys.stderr))
+                    log=lambda s: print(s, file=sys.stderr),
+                    finish_from=Path(args.finish_from) if args.finish_from else None)
     rec = out["record"]
     print(f"calibrated {len(out['values'])} parameters in {rec['evaluations']} evaluations "
           f"({rec['wall_s']:.0f} s); objective {rec['objective']:.4g}")
@@ -71,7 +72,39 @@ def cmd_calibrate(args) -> int:
         print(f"  {k:<12} error {100 * e:+6.2f} %")
     if not args.dry_run:
         print(f"written to {CALIBRATION_FILE}")
+        from .calibration import identifiability_markdown
+        md = Path("docs") / "calibration.md"
+        if md.parent.is_dir():
+            md.write_text(calibration_report(rec, out["values"], identifiability_markdown(rec)))
+            print(f"record and identifiability table: {md}")
     return 0
+
+
+def calibration_report(rec: dict, values: dict, ident_md: str) -> str:
+    """docs/calibration.md: the fitted values, per-target achieved value and error, identifiability."""
+    lines = ["# Calibration record", "",
+             f"Written by `hevtwin calibrate` on {rec['date']}: {rec['optimizer']}, "
+             f"{rec['evaluations']} evaluations, {rec['wall_s']:.0f} s wall, objective {rec['objective']:.4g}. "
+             "Declared parameters and the reasons they are uncertain: `scenarios/data/calibration.toml`.", "",
+             "## Fitted parameters", "", "| parameter | value |", "|---|---|"]
+    lines += [f"| `{k}` | {v:.6g} |" for k, v in values.items()]
+    lines += ["", "## Targets (the study's published numbers)", "",
+              "| target | study | twin before | twin after | error |", "|---|---|---|---|---|"]
+    for name, t in rec["targets"].items():
+        for m, goal in t.items():
+            if m not in ("j_max", "t_start"):
+                continue
+            b = rec.get("before", {}).get(name, {}).get(m)
+            a = rec["achieved"].get(name, {}).get(m)
+            e = rec["relative_error"].get(f"{name}.{m}")
+            fmt = (lambda x: "—" if x is None else f"{x:.4g}")
+            lines.append(f"| {name}.{m} | {goal:g} | {fmt(b)} | {fmt(a)} | "
+                         f"{'—' if e is None else f'{100 * e:+.1f} %'} |")
+    lines += ["", "## Identifiability", "",
+              "Change of each target's relative error when a parameter moves over its whole declared "
+              "range (forward differences at the fit): a column of zeros is a parameter no target pins; "
+              "a row of zeros, a target no parameter moves.", "", ident_md]
+    return "\n".join(lines) + "\n"
 
 
 def cmd_validate(args) -> int:
@@ -109,11 +142,15 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--strict", action="store_true", help="exit 1 if any run failed (for pipelines)")
     st.set_defaults(func=cmd_study)
     c = sub.add_parser("calibrate", help="fit the uncertain parameters of scenarios/data/calibration.toml "
-                                         "to the study's baseline numbers")
+                                         "to the study's published numbers")
     c.add_argument("--workers", type=int, metavar="N", help="worker processes (default: cores)")
-    c.add_argument("--starts", type=int, default=12, metavar="N", help="Latin-hypercube start points (12)")
-    c.add_argument("--maxfev", type=int, default=60, metavar="N", help="Nelder-Mead evaluations (60)")
+    c.add_argument("--starts", type=int, default=40, metavar="N", help="Latin-hypercube start points (40)")
+    c.add_argument("--maxfev", type=int, default=25, metavar="N",
+                   help="least-squares steps after the start (25; each costs one Jacobian)")
     c.add_argument("--dry-run", action="store_true", help="fit and print, but do not write the file")
+    c.add_argument("--finish-from", metavar="HISTORY",
+                   help="no search: take the best evaluation of an interrupted calibration's history "
+                        "(JSON lines), compute its identifiability table and write the record")
     c.set_defaults(func=cmd_calibrate)
     v = sub.add_parser("validate", help="verification, calibration targets and regression; exit 1 on failure")
     v.add_argument("--out", metavar="DIR", help="output folder (default results/validation)")

@@ -63,6 +63,8 @@ SCHEMA: dict[str, Field] = {
                                 doc="low-pass of the crank speed used for the ignition decision"),
     "battery.temperature_C": F(30.0, float, -40.0, 70.0, unit="°C"),
     "battery.soc_pct": F(35.0, float, 0.0, 100.0, unit="%"),
+    "battery.limit_rule": F("per_motor", str, choices=("per_motor", "net"),
+                            doc="which power the limits hold: each motor's own (per_motor) or the net bus"),
     "battery.charge_limit_kW": F(OPTIONAL, float, 0.0, 500.0, unit="kW", lo_open=True),
     "battery.discharge_limit_kW": F(OPTIONAL, float, 0.0, 500.0, unit="kW", lo_open=True),
     "motors.mg1_torque_ratio": F(1.0, float, 0.0, 5.0, lo_open=True),
@@ -317,14 +319,24 @@ def dumps_toml(tree: dict, prefix: str = "") -> str:
     return out
 
 
+def boundary_torque_Nm(speed_km_h: float, listed_Nm: float, ref_speed_km_h: float, scale: float,
+                       tilt: float) -> float:
+    """Ring demand torque [N·m] of a condition point on the EV/hybrid boundary: the listed torque
+    times the level ``scale``, tilted about the reference point's speed by (v/v_ref)^-tilt
+    (tilt > 0: the low-speed points heavier, the high-speed points lighter; 0: as listed)."""
+    return listed_Nm * scale * (speed_km_h / ref_speed_km_h) ** (-tilt)
+
+
 def condition_point(sc: Scenario) -> tuple[float, float]:
     """(vehicle speed [m/s], ring demand torque D [N·m]) of the scenario's start condition point."""
     pts = sc.component("condition_points")
     p = pts[sc["operating_point.name"]]
     v_kmh = sc["operating_point.speed_km_h"]
     d = sc["operating_point.ring_torque_Nm"]
-    v_kmh = p["speed_km_h"] if v_kmh is None else v_kmh
-    d = p["ring_torque_Nm"] * pts["ring_torque_scale"] if d is None else d
+    v_kmh = p["speed_km_h"] * pts["speed_scale"] if v_kmh is None else v_kmh
+    if d is None:
+        d = boundary_torque_Nm(p["speed_km_h"], p["ring_torque_Nm"], pts[pts["reference_point"]]["speed_km_h"],
+                               pts["ring_torque_scale"], pts["boundary_tilt"])
     w_ring = sc["operating_point.ring_speed_rad_s"]
     if w_ring is not None:
         if sc["operating_point.speed_km_h"] is not None:

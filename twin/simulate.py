@@ -107,6 +107,7 @@ def ecu_config(sc: Scenario, p: parameters.PlantParams, ring_demand_Nm: float, i
         derivative_filter_s=sc["control.derivative_filter_s"],
         speed_filter_s=sc["control.speed_filter_s"],
         ring_priority=sc["control.ring_priority"],
+        limit_rule=sc["battery.limit_rule"],
     )
 
 
@@ -127,7 +128,8 @@ def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
             raise ScenarioError(f"{key} = {sc[key]:g} s must be a whole multiple of solver.step_s = {h:g} s")
     cfg = ecu_config(sc, p, ring_demand, ign)
     ecu = ECU(cfg, p.lever, lambda w: float(engine.mean_motoring_torque_Nm(w)), mg1, mg2,
-              battery.power_limits_W, partial(battery_aware_limit, i1=p.lever.i1, i2=p.lever.i2))
+              battery.power_limits_W, partial(battery_aware_limit, i1=p.lever.i1, i2=p.lever.i2,
+                                                     rule=sc["battery.limit_rule"]))
     if hasattr(engine, "build_maps"):
         engine.build_maps()          # motoring + heat-release maps, before the clock starts
     q0, w0, t_mg = initial_state(p, v0, ring_demand)
