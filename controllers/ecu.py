@@ -180,10 +180,10 @@ def saturate(t: float, limit: float) -> float:
 
 
 def battery_aware_limit(t1, t2, w1, w2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W, *, i1, i2):
-    """Envelope saturation, then the battery power limit (rule in bodies.power_limit:
+    """Envelope saturation, then the battery power limit (rule in controllers.power_limit:
     the ring torque is protected, the cranking torque gives way first).
     Returns (T_MG1, T_MG2, name of the active constraint or None)."""
-    from bodies.power_limit import limit_motor_torques
+    from .power_limit import limit_motor_torques
     a, b, info = limit_motor_torques(t1, t2, w1, w2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
                                      i1=i1, i2=i2)
     return a, b, info["active"]

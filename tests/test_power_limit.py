@@ -1,4 +1,4 @@
-"""Torque limitation by envelopes and battery power: the coupling rule of bodies/power_limit.py."""
+"""Torque limitation by envelopes and battery power: the coupling rule of controllers/power_limit.py."""
 import time
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 
 from bodies import datafile
 from bodies.pmsm import PMSM
-from bodies.power_limit import (carrier_speed_rad_s, carrier_torque_Nm, limit_motor_torques,
+from controllers.power_limit import (carrier_speed_rad_s, carrier_torque_Nm, limit_motor_torques,
                                 ring_torque_Nm, split_for)
 
 I1, I2 = -3.179, 2.342
