@@ -68,7 +68,7 @@ def test_divergence_is_reported_with_time():
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "twin.cli", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-m", "twin.workflows.cli", *args], capture_output=True, text=True, timeout=120)
 
 
 def test_cli_json_and_results_folder(tmp_path):

@@ -43,7 +43,7 @@ def test_resolved_toml_round_trips(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(sc.to_toml())
     back = Scenario.from_file(path)
-    from twin.calibration import calibrated_values
+    from twin.workflows.calibrate.calibration import calibrated_values
     pinned = {k: v for k, v in calibrated_values().items() if k.startswith("data.")}
     # the resolved file carries every value, plus the calibrated data pinned as explicit overrides
     assert back.explicit() == {**sc.explicit(), **pinned}

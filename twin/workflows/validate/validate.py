@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 BASELINE = ROOT / "scenarios" / "baseline.toml"
 STUDY_SET = ROOT / "scenarios" / "studies" / "all.toml"
 REFERENCE = ROOT / "scenarios" / "reference" / "regression.csv"
@@ -44,8 +44,8 @@ class Check:
 
 def _kinematics() -> Check:
     from bodies.layout import INDEX
-    from . import linear, parameters
-    from .scenario import Scenario
+    from twin import linear, parameters
+    from twin.scenario import Scenario
     p = parameters.build(Scenario.from_dict({}))
     phi = linear.rigid_mode(p, carrier_locked=True)
     err = max(abs(phi[INDEX["sun1"]] - p.geo.i1), abs(phi[INDEX["sun2"]] - p.geo.i2))
@@ -54,9 +54,9 @@ def _kinematics() -> Check:
 
 def _modes() -> Check:
     from bodies.layout import N_DOF
-    from . import linear, parameters, simulate as S
-    from .plant import ExudynPlant
-    from .scenario import Scenario
+    from twin import linear, parameters, simulate as S
+    from twin.plant import ExudynPlant
+    from twin.scenario import Scenario
     sc = Scenario.from_dict({"engine": {"model": "mean"}})
     p = parameters.build(sc)
     z = np.zeros(N_DOF)
@@ -70,7 +70,7 @@ def _modes() -> Check:
 
 
 def _energy() -> list[Check]:
-    from . import api, energy, parameters, simulate as S
+    from twin import api, energy, parameters, simulate as S
     sc = api.load_scenario(BASELINE, {"output.sample_time_s": 1e-4})
     raw = S.simulate(sc, full_record=True)
     b = energy.balance(raw.series, parameters.build(sc))
@@ -85,7 +85,7 @@ def _energy() -> list[Check]:
 
 
 def _convergence() -> Check:
-    from . import api
+    from twin import api
     a = api.run(BASELINE, {"solver.step_s": 1e-4}).metrics
     b = api.run(BASELINE, {"solver.step_s": 5e-5}).metrics
     dj = abs(b["j_max"] - a["j_max"]) / a["j_max"]
@@ -95,8 +95,8 @@ def _convergence() -> Check:
 
 
 def _calibration() -> list[Check]:
-    from . import api
-    from .calibration import spec
+    from twin import api
+    from twin.workflows.calibrate.calibration import spec
     out = []
     for name, tgt in spec()["targets"].items():
         m = api.run(api.load_scenario(BASELINE, tgt.get("overrides", {}))).metrics
@@ -115,8 +115,8 @@ def _key(row: dict) -> tuple:
 
 
 def _regression(out_dir: Path, quick: bool, update: bool) -> list[Check]:
-    from . import api
-    from .study import read_table, run_study
+    from twin import api
+    from twin.workflows.study.study import read_table, run_study
     rows = []
     base = api.run(BASELINE).metrics
     rows.append({"study": "baseline", "factor": "", "value": "", "point": "", "status": base["status"],

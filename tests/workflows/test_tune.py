@@ -1,4 +1,4 @@
-"""Solver tuning (twin/tune.py, twin/tune_server.py): pure ladder / error / recommendation /
+"""Solver tuning (twin/workflows/tune/): pure ladder / error / recommendation /
 write-back functions, then small Exudyn runs (a tiny ladder, the CLI, the live server's API)."""
 from __future__ import annotations
 
@@ -13,8 +13,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from twin import api, cli, tune
-from twin.tune import Row, Setting, Tolerances
+from twin import api
+from twin.workflows import cli
+from twin.workflows.tune import tune
+from twin.workflows.tune.tune import Row, Setting, Tolerances
 
 BASE = Setting("generalized_alpha", 1e-4, 0.8, 1e-3, 5e-4)
 FAST = {"engine.model": "mean", "simulation.end_time_s": 0.45}   # ~0.1 s per run, the engine does not fire
@@ -257,7 +259,7 @@ def _wait(url, job, timeout=60):
 
 
 def test_server_supersedes_stale_runs_and_reports_failures():
-    from twin.tune_server import TuneServer
+    from twin.workflows.tune.server import TuneServer
     srv = TuneServer("scenarios/baseline.toml", {"engine.model": "mean"}, port=0).start()
     try:
         assert srv.httpd.server_address[0] == "127.0.0.1"

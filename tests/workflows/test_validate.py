@@ -3,7 +3,7 @@ import csv
 
 import pytest
 
-from twin import validate
+from twin.workflows.validate import validate
 
 
 @pytest.fixture()

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from twin import executors
-from twin.study import COLUMNS, TIMING_COLUMNS, Progress, expand, load_study, read_table, run_study
+from twin.workflows.study import executors
+from twin.workflows.study.study import COLUMNS, TIMING_COLUMNS, Progress, expand, load_study, read_table, run_study
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BASE = json.dumps(str(ROOT / "scenarios" / "baseline.toml"))     # absolute: the study files live in tmp
 
 # two factors, short mean-engine runs that still ignite (cold tf ~0.85 s); coolant 25 and compensation off
@@ -177,7 +177,7 @@ def test_resume_after_an_interruption_runs_only_the_missing_rows(tmp_path, monke
 def test_malformed_study_is_one_line_exit_2(tmp_path, body, expected):
     study = write(tmp_path, body, "bad.toml")
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "twin.cli", "study", str(study), "--out", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "twin.workflows.cli", "study", str(study), "--out", str(out)],
                           capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
@@ -243,6 +243,6 @@ def test_strict_exit_code_when_a_run_fails(tmp_path):
     """
     study = write(tmp_path, text)
     for flags, code in (([], 0), (["--strict"], 1)):
-        proc = subprocess.run([sys.executable, "-m", "twin.cli", "study", str(study), "--out", str(tmp_path / "o"),
+        proc = subprocess.run([sys.executable, "-m", "twin.workflows.cli", "study", str(study), "--out", str(tmp_path / "o"),
                                "--workers", "1", *flags], capture_output=True, text=True, timeout=300)
         assert proc.returncode == code, proc.stderr

@@ -45,8 +45,8 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from .result import jsonable as _jsonable
-from .errors import ScenarioError, SimulationError
+from twin.result import jsonable as _jsonable
+from twin.errors import ScenarioError, SimulationError
 
 # --- the ladder ------------------------------------------------------------------------------
 
@@ -466,7 +466,7 @@ KEEP_SERIES = ("t_s", "jerk_m_s3", "a_vehicle_m_s2", "w_engine_rad_s", "T_mg1_Nm
 def run_once(sc, setting: Setting) -> dict:
     """One run of the scenario at a setting: metrics, kept series, ECU log times.
     Raises ScenarioError / SimulationError."""
-    from . import api
+    from twin import api
     import exudyn
     exudyn.config.suppressWarnings = True
     res = api.run(sc, setting.overrides())
@@ -826,7 +826,7 @@ def write_back(setting: Setting, target: str | Path, source: str | Path | None =
     """Write the setting into `target`: update its tables in place when it exists, else create it
     as a copy of `source` (the tuned scenario) with the tables updated. The result is checked to
     load as a scenario carrying exactly these values before it replaces anything."""
-    from .scenario import Scenario
+    from twin.scenario import Scenario
     target = Path(target)
     if target.exists():
         text = target.read_text()
@@ -907,8 +907,8 @@ def _tol(v: float | None) -> float | None:
 
 
 def cmd_tune(args) -> int:
-    from . import api
-    from .scenario import parse_override
+    from twin import api
+    from twin.scenario import parse_override
     overrides = dict(parse_override(s) for s in args.set or [])
     sc = api.load_scenario(args.scenario, overrides)
     tol = Tolerances(j_max=_tol(args.tol_jerk), jerk=_tol(args.tol_jerk_trace), speed=_tol(args.tol_speed),
@@ -916,7 +916,7 @@ def cmd_tune(args) -> int:
     base = base_setting(sc)
     ref = reference_setting(base, args.ref_integrator, args.ref_step)
     if args.serve:
-        from .tune_server import serve
+        from .server import serve
         return serve(args.scenario, overrides, port=args.port, tolerances=tol, reference=ref)
     if args.repeat < 1:
         raise ScenarioError("--repeat must be >= 1")

@@ -23,7 +23,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .scenario import SCHEMA  # noqa: E402
+from twin.scenario import SCHEMA  # noqa: E402
 
 FIG_DIR = "figures"
 J_LABEL, T_LABEL = "j_max [m/s³]", "t_start [s]"
@@ -266,7 +266,7 @@ def _overrides_text(ov: dict) -> str:
 
 def write_report(out: Path, study, rows: list[dict]) -> Path:
     """Figures under ``out/figures`` and ``out/report.md`` (+ ``report.html``); returns the .md path."""
-    from .result import versions
+    from twin.result import versions
     fig_dir = out / FIG_DIR
     if fig_dir.is_dir():
         shutil.rmtree(fig_dir)

@@ -33,8 +33,8 @@ def run_tree(tree: dict, expected_hash: str | None = None) -> dict:
     """
     t = time.perf_counter()
     try:
-        from . import api
-        from .result import _jsonable
+        from twin import api
+        from twin.result import _jsonable
         sc = api.load_scenario(tree)
         if expected_hash is not None and sc.hash() != expected_hash:
             raise RuntimeError(f"scenario hash changed on the worker ({sc.hash()} != {expected_hash}); "
@@ -108,7 +108,7 @@ def _execute_pool(tasks: list[Task], on_done: OnDone, workers: int) -> None:
 
 
 def _execute_dask(tasks: list[Task], on_done: OnDone, address: str) -> None:
-    from .errors import HevtwinError
+    from twin.errors import HevtwinError
     try:
         from dask.distributed import Client, as_completed as dask_completed
     except ImportError:

@@ -1,7 +1,7 @@
 """Live solver-tuning page: ``hevtwin tune SCENARIO --serve [--port N]``.
 
 A plain-stdlib HTTP server (``http.server``, bound to 127.0.0.1 only) serves one
-hand-written page (``twin/tune_static/index.html``, inline SVG plots, no
+hand-written page (``twin/workflows/tune/static/index.html``, inline SVG plots, no
 dependency) and a small JSON API:
 
     GET  /                 the page
@@ -35,9 +35,9 @@ from pathlib import Path
 from urllib.parse import parse_qs, urlparse
 
 from . import tune
-from .errors import HevtwinError, ScenarioError
+from twin.errors import HevtwinError, ScenarioError
 
-STATIC = Path(__file__).resolve().parent / "tune_static"
+STATIC = Path(__file__).resolve().parent / "static"
 
 #: scenario keys the page may change, with their form control
 PAGE_KEYS = {
@@ -63,7 +63,7 @@ def _context():
         method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
         ctx = mp.get_context(method)
         if method == "forkserver":
-            ctx.set_forkserver_preload(["twin.tune_server", "twin.tune", "twin.api", "twin.simulate"])
+            ctx.set_forkserver_preload(["twin.workflows.tune.server", "twin.workflows.tune.tune", "twin.api", "twin.simulate"])
         _ctx = ctx
     return _ctx
 
@@ -76,7 +76,7 @@ def _job_main(conn, payload: dict) -> None:
     try:
         import exudyn
         exudyn.config.suppressWarnings = True
-        from . import api
+        from twin import api
         sc = api.load_scenario(payload["scenario_path"], payload["overrides"])
         setting = tune.Setting(**payload["setting"])
         last = [0.0]
@@ -181,7 +181,7 @@ class Runner:
 
     def __init__(self, scenario_path: str, base_overrides: dict, reference: tune.Setting,
                  tolerances: tune.Tolerances):
-        from . import api
+        from twin import api
         self.scenario_path = str(scenario_path)
         self.base_overrides = dict(base_overrides)
         self.sc = api.load_scenario(self.scenario_path, self.base_overrides)
@@ -203,7 +203,7 @@ class Runner:
     def config(self) -> dict:
         sc = self.sc
         base = tune.base_setting(sc)
-        from .scenario import SCHEMA
+        from twin.scenario import SCHEMA
         return tune._jsonable({
             "scenario": self.scenario_path, "engine_model": sc["engine.model"],
             "solver": asdict(base),
@@ -448,7 +448,7 @@ class TuneServer:
                  port: int = 0, tolerances: tune.Tolerances | None = None, reference: tune.Setting | None = None):
         if host not in ("127.0.0.1", "localhost", "::1"):
             raise ScenarioError("the tuning page binds to 127.0.0.1 only")
-        from . import api
+        from twin import api
         sc = api.load_scenario(scenario_path, overrides or {})
         reference = reference or tune.reference_setting(tune.base_setting(sc))
         self.runner = Runner(scenario_path, overrides or {}, reference, tolerances or tune.Tolerances())

@@ -45,8 +45,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from .errors import HevtwinError, ScenarioError
-from .scenario import SCHEMA, Scenario, _flatten, validate_key
+from twin.errors import HevtwinError, ScenarioError
+from twin.scenario import SCHEMA, Scenario, _flatten, validate_key
 
 STUDY_KEYS = ("name", "title", "description", "base", "fixed", "sweep", "variant", "points", "include")
 VARIANT_KEYS = ("name", "overrides", "description")

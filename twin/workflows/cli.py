@@ -13,7 +13,7 @@ import os
 import sys
 from pathlib import Path
 
-from .errors import HevtwinError
+from twin.errors import HevtwinError
 
 
 def _progress_printer():
@@ -29,9 +29,9 @@ def _progress_printer():
 
 
 def cmd_run(args) -> int:
-    from . import api
-    from .result import _jsonable
-    from .scenario import parse_override
+    from twin import api
+    from twin.result import _jsonable
+    from twin.scenario import parse_override
     overrides = dict(parse_override(s) for s in args.set or [])
     sc = api.load_scenario(args.scenario, overrides)
     progress = None if args.json else _progress_printer()
@@ -49,8 +49,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_study(args) -> int:
-    from .scenario import parse_override
-    from .study import run_study
+    from twin.scenario import parse_override
+    from twin.workflows.study.study import run_study
     overrides = dict(parse_override(s) for s in args.set or [])
     summary = run_study(args.study, out=args.out, workers=args.workers, scheduler=args.scheduler,
                         resume=args.resume, overrides=overrides)
@@ -59,7 +59,7 @@ def cmd_study(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from .calibration import CALIBRATION_FILE, calibrate
+    from twin.workflows.calibrate.calibration import CALIBRATION_FILE, calibrate
     out = calibrate(workers=args.workers, n_start=args.starts, maxfev=args.maxfev, write=not args.dry_run,
                     log=lambda s: print(s, file=sys.stderr))
     rec = out["record"]
@@ -75,7 +75,7 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .validate import table, validate
+    from twin.workflows.validate.validate import table, validate
     out = Path(args.out) if args.out else Path("results") / "validation"
     checks = validate(out, quick=args.quick, update_reference=args.update_reference,
                       log=lambda s: print(s, file=sys.stderr))
@@ -121,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--update-reference", action="store_true",
                    help="write the regression reference from this run instead of comparing")
     v.set_defaults(func=cmd_validate)
-    from .tune import add_subcommand as add_tune   # hevtwin tune: twin/tune.py
+    from twin.workflows.tune.tune import add_subcommand as add_tune   # hevtwin tune: twin/workflows/tune/
     add_tune(sub)
     return ap
 

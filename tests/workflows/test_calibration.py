@@ -3,7 +3,7 @@ import tomllib
 
 import pytest
 
-from twin import calibration
+from twin.workflows.calibrate import calibration
 from twin.scenario import Scenario, validate_key
 
 

@@ -2,7 +2,7 @@
 
 Constant crank speed, periodic steady state (two warm-up cycles), baseline
 settings (MODEL.md Table 2: 25 °C coolant, 101 kPa, IVC 50°, ICA 95°, ERT 1).
-Usage: ``python -m twin.engine_ripple_plot out.png``.
+Usage: ``python -m twin.workflows.figures.engine_ripple_plot out.png``.
 """
 from __future__ import annotations
 

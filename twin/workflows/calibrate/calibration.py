@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ScenarioError
+from twin.errors import ScenarioError
 
-CALIBRATION_FILE = Path(__file__).resolve().parents[1] / "scenarios" / "data" / "calibration.toml"
-BASE_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "baseline.toml"
+CALIBRATION_FILE = Path(__file__).resolve().parents[3] / "scenarios" / "data" / "calibration.toml"
+BASE_SCENARIO = Path(__file__).resolve().parents[3] / "scenarios" / "baseline.toml"
 
 
 @lru_cache(maxsize=None)
@@ -45,7 +45,7 @@ def calibrated_values(path: Path = CALIBRATION_FILE) -> dict[str, float]:
 def _evaluate(args):
     """One target run (in a worker process). Returns (target name, metrics subset or error)."""
     name, overrides = args
-    from . import api
+    from twin import api
     try:
         m = api.run(api.load_scenario(BASE_SCENARIO, overrides)).metrics
         return name, {"j_max": m["j_max"], "t_start": m["t_start"], "status": m["status"],
@@ -134,7 +134,7 @@ def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start
     if len(params) > 6:
         raise ScenarioError(f"{path}: {len(params)} parameters declared; calibrate at most 6")
     names = list(params)
-    from .scenario import validate_key
+    from twin.scenario import validate_key
     for n in names:
         validate_key(n, 0.5 * (params[n]["lo"] + params[n]["hi"]))
     lo = [params[n]["lo"] for n in names]

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 CHROMIUM = "/usr/bin/chromium"
-ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 
 pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM),
                                 reason=f"{CHROMIUM} is absent (Debian package 'chromium'; .ci/run installs it)")
@@ -96,7 +96,7 @@ class CDP:
 
 @pytest.fixture
 def server():
-    from twin.tune_server import TuneServer
+    from twin.workflows.tune.server import TuneServer
     srv = TuneServer("scenarios/baseline.toml", {"engine.model": "mean"}, port=0).start()
     yield srv
     srv.stop()

@@ -1,0 +1,1 @@
+"""hevtwin calibrate: fit the uncertain parameters of scenarios/data/calibration.toml."""

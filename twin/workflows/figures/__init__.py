@@ -1,0 +1,1 @@
+"""Report figures drawn outside the command line (python -m twin.workflows.figures.<name>)."""

@@ -1,0 +1,1 @@
+"""hevtwin study: sweeps and variants of a scenario into a results table and a report."""

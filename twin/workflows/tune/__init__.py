@@ -1,0 +1,1 @@
+"""hevtwin tune: solver settings against a fine reference, and the live tuning page."""

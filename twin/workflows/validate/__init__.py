@@ -1,0 +1,1 @@
+"""hevtwin validate: verification, calibration targets and the regression reference."""
