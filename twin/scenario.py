@@ -168,7 +168,7 @@ class Scenario:
     # --- construction ---
     @classmethod
     def from_dict(cls, tree: dict, source: str = "<dict>") -> "Scenario":
-        from twin.workflows.calibrate.calibration import calibrated_values
+        from .calibrated import calibrated_values
         flat = _flatten(tree)
         values = {k: f.default for k, f in SCHEMA.items()}
         values.update({k: v for k, v in calibrated_values().items() if k in SCHEMA})
@@ -206,7 +206,7 @@ class Scenario:
     def component(self, name: str) -> dict:
         """The component data file with the calibrated values (scenarios/data/calibration.toml)
         and then this scenario's [data.<name>] overrides applied."""
-        from twin.workflows.calibrate.calibration import calibrated_values
+        from .calibrated import calibrated_values
         data = datafile.load(name)
         pre = f"data.{name}."
         layers = {k[len(pre):]: v for k, v in calibrated_values().items() if k.startswith(pre)}
@@ -236,7 +236,7 @@ class Scenario:
     def to_toml(self) -> str:
         """Every key with defaults filled in, plus the calibrated data values the run used as
         explicit [data.*] overrides, so the file reruns exactly even after a recalibration."""
-        from twin.workflows.calibrate.calibration import calibrated_values
+        from .calibrated import calibrated_values
         absent = sorted(k for k, v in self.values.items() if v is OPTIONAL)
         head = "# Fully resolved scenario (every key, defaults filled in).\n"
         if absent:
@@ -255,7 +255,7 @@ class Scenario:
 
     def hash(self) -> str:
         """Hash of the resolved scenario and the calibrated data values it runs with."""
-        from twin.workflows.calibrate.calibration import calibrated_values
+        from .calibrated import calibrated_values
         blob = json.dumps({"scenario": self.explicit(), "calibration": calibrated_values()},
                           sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]

@@ -5,8 +5,8 @@ bounds, why each is uncertain) and the targets (metric values of the baseline
 and of variants of it). ``calibrate()`` fits the parameters with a Latin-
 hypercube start followed by a bounded Nelder–Mead search on the relative
 errors, and writes the fitted values and a record (targets, achieved values,
-date, evaluations) back into the file. ``calibrated_values()`` is what every
-run applies to the component data.
+date, evaluations) back into the file. Reading the file (``calibrated_values()``,
+what every run applies to the component data) is the core's: twin/calibrated.py.
 """
 from __future__ import annotations
 
@@ -14,31 +14,14 @@ import datetime as _dt
 import json
 import math
 import time
-import tomllib
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
+from twin.calibrated import CALIBRATION_FILE, _spec, calibrated_values, spec  # noqa: F401 (re-exported)
 from twin.errors import ScenarioError
 
-CALIBRATION_FILE = Path(__file__).resolve().parents[3] / "scenarios" / "data" / "calibration.toml"
 BASE_SCENARIO = Path(__file__).resolve().parents[3] / "scenarios" / "baseline.toml"
-
-
-@lru_cache(maxsize=None)
-def _spec(path: str) -> dict:
-    with open(path, "rb") as fh:
-        return tomllib.load(fh)
-
-
-def spec(path: Path = CALIBRATION_FILE) -> dict:
-    return _spec(str(path)) if Path(path).is_file() else {"parameters": {}, "targets": {}}
-
-
-def calibrated_values(path: Path = CALIBRATION_FILE) -> dict[str, float]:
-    """{dotted data path: fitted value} of the parameters that have a value."""
-    return {k: v["value"] for k, v in spec(path).get("parameters", {}).items() if "value" in v}
 
 
 # --- objective ------------------------------------------------------------------------------------
