@@ -1,0 +1,49 @@
+"""``hevtwin run SCENARIO [--set key=value]... [--out DIR] [--json]``."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def _progress_printer():
+    if not sys.stderr.isatty():
+        return None
+
+    def show(t, t_end):
+        frac = min(t / t_end, 1.0) if t_end > 0 else 1.0
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r  simulating [{bar:<30}] t = {t:6.3f} s (cap {t_end:g} s)")
+        sys.stderr.flush()
+    return show
+
+
+
+def cmd_run(args) -> int:
+    from twin import api
+    from twin.result import _jsonable
+    from twin.scenario import parse_override
+    overrides = dict(parse_override(s) for s in args.set or [])
+    sc = api.load_scenario(args.scenario, overrides)
+    progress = None if args.json else _progress_printer()
+    res = api.run(sc, progress=progress)
+    if progress:
+        sys.stderr.write("\r" + " " * 70 + "\r")
+    out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem
+    res.save(out)
+    if args.json:
+        print(json.dumps(_jsonable({**res.metrics, "out": str(out)})))
+    else:
+        print(res.summary())
+        print(f"results       {out}/ (scenario.toml, versions.json, metrics.json, timeseries.csv, start.png, electrical.png)")
+    return 0
+
+
+def add_subcommand(sub) -> None:
+    r = sub.add_parser("run", help="simulate one scenario and write a results folder")
+    r.add_argument("scenario", help="scenario TOML file")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scenario key (value read as TOML: numbers, true/false, strings)")
+    r.add_argument("--out", metavar="DIR", help="results folder (default results/<scenario name>)")
+    r.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    r.set_defaults(func=cmd_run)
