@@ -15,8 +15,8 @@ import pytest
 
 from twin import api
 from twin.workflows import cli
-from twin.workflows.tune import tune
-from twin.workflows.tune.tune import Row, Setting, Tolerances
+from twin.workflows import tune
+from twin.workflows.tune import Row, Setting, Tolerances
 
 BASE = Setting("generalized_alpha", 1e-4, 0.8, 1e-3, 5e-4)
 FAST = {"engine.model": "mean", "simulation.end_time_s": 0.45}   # ~0.1 s per run, the engine does not fire

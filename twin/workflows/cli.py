@@ -18,7 +18,7 @@ from twin.errors import HevtwinError
 from twin.workflows.calibrate import cli as calibrate_cli
 from twin.workflows.run import cli as run_cli
 from twin.workflows.study import cli as study_cli
-from twin.workflows.tune import tune as tune_cli
+from twin.workflows.tune import cli as tune_cli
 from twin.workflows.validate import cli as validate_cli
 
 

@@ -34,8 +34,13 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import parse_qs, urlparse
 
-from . import tune
 from twin.errors import HevtwinError, ScenarioError
+from twin.result import jsonable as _jsonable
+
+from .ladder import Setting, base_setting, reference_setting, validate_setting
+from .measures import ERROR_DEFINITION, compare, ecu_slips
+from .recommend import Row, Tolerances, evaluate
+from .report import one_line
 
 STATIC = Path(__file__).resolve().parent / "static"
 
@@ -63,7 +68,7 @@ def _context():
         method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
         ctx = mp.get_context(method)
         if method == "forkserver":
-            ctx.set_forkserver_preload(["twin.workflows.tune.server", "twin.workflows.tune.tune", "twin.api", "twin.simulate"])
+            ctx.set_forkserver_preload(["twin.workflows.tune.server", "twin.api", "twin.simulate"])
         _ctx = ctx
     return _ctx
 
@@ -78,7 +83,7 @@ def _job_main(conn, payload: dict) -> None:
         exudyn.config.suppressWarnings = True
         from twin import api
         sc = api.load_scenario(payload["scenario_path"], payload["overrides"])
-        setting = tune.Setting(**payload["setting"])
+        setting = Setting(**payload["setting"])
         last = [0.0]
 
         def progress(t, t_end):
@@ -92,12 +97,12 @@ def _job_main(conn, payload: dict) -> None:
         out = {"metrics": {k: m.get(k) for k in ("j_max", "t_start", "t0", "tf", "t_release", "status", "message",
                                                    "wall_s", "sim_time_s", "real_time_factor", "ignored_keys")},
                "series": {k: [float(v) for v in res.series[k]] for k in PAGE_SERIES},
-               "ecu_slips": tune.ecu_slips(res.ecu_log["t"], setting.control_sample_s, setting.step_s)}
+               "ecu_slips": ecu_slips(res.ecu_log["t"], setting.control_sample_s, setting.step_s)}
         conn.send(("done", out))
     except HevtwinError as exc:
-        _send_quietly(conn, ("error", tune.one_line(exc, 400)))
+        _send_quietly(conn, ("error", one_line(exc, 400)))
     except BaseException as exc:  # noqa: BLE001 - anything else is still reported to the page
-        _send_quietly(conn, ("error", tune.one_line(f"internal error: {type(exc).__name__}: {exc}", 400)))
+        _send_quietly(conn, ("error", one_line(f"internal error: {type(exc).__name__}: {exc}", 400)))
     finally:
         try:
             conn.close()
@@ -179,8 +184,8 @@ def _stop(proc) -> None:
 class Runner:
     """Jobs (candidate runs) and cached references; thread-safe."""
 
-    def __init__(self, scenario_path: str, base_overrides: dict, reference: tune.Setting,
-                 tolerances: tune.Tolerances):
+    def __init__(self, scenario_path: str, base_overrides: dict, reference: Setting,
+                 tolerances: Tolerances):
         from twin import api
         self.scenario_path = str(scenario_path)
         self.base_overrides = dict(base_overrides)
@@ -202,9 +207,9 @@ class Runner:
     # -- the page's defaults --
     def config(self) -> dict:
         sc = self.sc
-        base = tune.base_setting(sc)
+        base = base_setting(sc)
         from twin.scenario import SCHEMA
-        return tune._jsonable({
+        return _jsonable({
             "scenario": self.scenario_path, "engine_model": sc["engine.model"],
             "solver": asdict(base),
             "scenario_values": {k: sc[k] for k in PAGE_KEYS},
@@ -213,16 +218,16 @@ class Runner:
             "operating_points": list(SCHEMA["operating_point.name"].choices),
             "reference": asdict(self.reference), "reference_label": self.reference.label(),
             "tolerances": asdict(self.tol),
-            "error_definition": tune.ERROR_DEFINITION,
+            "error_definition": ERROR_DEFINITION,
         })
 
     # -- submitting --
-    def parse(self, body: dict) -> tuple[tune.Setting, dict, list[str]]:
+    def parse(self, body: dict) -> tuple[Setting, dict, list[str]]:
         """(setting, scenario overrides, warnings); raises ScenarioError for bad input."""
         sv = body.get("solver") or {}
-        base = tune.base_setting(self.sc)
+        base = base_setting(self.sc)
         try:
-            setting = tune.Setting(
+            setting = Setting(
                 integrator=str(sv.get("integrator", base.integrator)),
                 step_s=float(sv.get("step_s", base.step_s)),
                 spectral_radius=float(sv.get("spectral_radius", base.spectral_radius)),
@@ -242,7 +247,7 @@ class Runner:
             warnings.append(f"output sample time raised from {setting.output_sample_s:g} s to the step "
                             f"{setting.step_s:g} s")
             setting = replace(setting, output_sample_s=setting.step_s)
-        for p in tune.validate_setting(setting):
+        for p in validate_setting(setting):
             if "shorter than" in p or "unknown" in p or "outside" in p:
                 raise ScenarioError(p)
             warnings.append(p + " (non-uniform sampling: the ladder never uses this)")
@@ -273,7 +278,7 @@ class Runner:
             setting, overrides, warnings = self.parse(body)
         except HevtwinError as exc:
             with self.lock:
-                job.update(state="failed", error=tune.one_line(exc, 400), ref_key=None)
+                job.update(state="failed", error=one_line(exc, 400), ref_key=None)
             self.cand.cancel()
             return job_id
         key = self.physics_key(overrides)
@@ -351,18 +356,18 @@ class Runner:
                     out["reference"] = _page_series(ref_out["series"])
             if cand is not None and ref_out is not None:
                 if job["errors"] is None:
-                    job["errors"] = self._errors(tune.Setting(**job["setting"]), cand, ref_out)
+                    job["errors"] = self._errors(Setting(**job["setting"]), cand, ref_out)
                 out["errors"] = job["errors"]
-        return tune._jsonable(out)
+        return _jsonable(out)
 
-    def _errors(self, setting: tune.Setting, cand: dict, ref: dict) -> dict:
+    def _errors(self, setting: Setting, cand: dict, ref: dict) -> dict:
         """The tune error figures of a candidate against its reference (same functions as the ladder)."""
         import numpy as np
         as_np = lambda o: {"metrics": o["metrics"], "series": {k: np.asarray(v) for k, v in o["series"].items()}}
-        errs, detail = tune.compare(as_np(ref), as_np(cand))
-        row = tune.Row(setting=setting, status=cand["metrics"]["status"], j_max=cand["metrics"]["j_max"], errors=errs,
+        errs, detail = compare(as_np(ref), as_np(cand))
+        row = Row(setting=setting, status=cand["metrics"]["status"], j_max=cand["metrics"]["j_max"], errors=errs,
                        growing={k: d.growing for k, d in detail.items()})
-        tune.evaluate(row, self.tol, ref["metrics"]["status"])
+        evaluate(row, self.tol, ref["metrics"]["status"])
         return {"values": errs, "at_s": {k: d.t_at_s for k, d in detail.items()}, "failed": row.failed,
                 "unstable": row.status == "unstable", "qualifies": not row.failed and row.status != "unstable",
                 "tolerances": asdict(self.tol)}
@@ -436,7 +441,7 @@ class _Handler(BaseHTTPRequestHandler):
             self._json({"job": self.runner.submit(body)})
         except Exception as exc:  # noqa: BLE001 - the page shows it; the server keeps serving
             print(f"hevtwin tune: internal error on /api/run: {type(exc).__name__}: {exc}", file=sys.stderr)
-            self._json({"error": tune.one_line(f"internal error: {type(exc).__name__}: {exc}")},
+            self._json({"error": one_line(f"internal error: {type(exc).__name__}: {exc}")},
                        HTTPStatus.INTERNAL_SERVER_ERROR)
 
 
@@ -445,13 +450,13 @@ class TuneServer:
     in the caller's thread (CLI)."""
 
     def __init__(self, scenario_path: str, overrides: dict | None = None, *, host: str = "127.0.0.1",
-                 port: int = 0, tolerances: tune.Tolerances | None = None, reference: tune.Setting | None = None):
+                 port: int = 0, tolerances: Tolerances | None = None, reference: Setting | None = None):
         if host not in ("127.0.0.1", "localhost", "::1"):
             raise ScenarioError("the tuning page binds to 127.0.0.1 only")
         from twin import api
         sc = api.load_scenario(scenario_path, overrides or {})
-        reference = reference or tune.reference_setting(tune.base_setting(sc))
-        self.runner = Runner(scenario_path, overrides or {}, reference, tolerances or tune.Tolerances())
+        reference = reference or reference_setting(base_setting(sc))
+        self.runner = Runner(scenario_path, overrides or {}, reference, tolerances or Tolerances())
         handler = type("Handler", (_Handler,), {"runner": self.runner})
         try:
             self.httpd = ThreadingHTTPServer(("127.0.0.1", port), handler)
