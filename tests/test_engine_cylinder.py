@@ -426,6 +426,7 @@ def test_orifice_flow_is_choked_and_zero_at_equal_pressure():
 
 # --- implementation: compiled step, map cache (the physics above is unchanged) ---------------
 from bodies import engine_cylinder as ec  # noqa: E402
+from bodies.cylinder import kernel  # noqa: E402
 
 # recorded with the interpreted step before it was compiled (commit 4fd77e5): the crank ramps
 # 0 -> 1200 rpm in 0.3 s (alpha passed to step), h = 1e-4 s, fire(40) above 1000 rpm; T_ERT
@@ -499,7 +500,9 @@ def test_compiled_step_equals_the_interpreted_kernel(monkeypatch):
                                     "enthalpy_in_exhaust_J", "mass_in_blowby_kg", "combustion_heat_J")]
     compiled = run()
     for name in ("_advance", "_run_steps", "_friction_from_table"):
-        monkeypatch.setattr(ec, name, getattr(ec, name).py_func)
+        plain = getattr(kernel, name).py_func       # the plain-Python reference beside the compiled kernel
+        monkeypatch.setattr(kernel, name, plain)    # (the kernel's functions call each other here)
+        monkeypatch.setattr(ec, name, plain)        # (the engine class calls them here)
     monkeypatch.setattr(ec, "_COMPILED", False)         # state in lists: the module without numba
     interpreted = run()
     assert interpreted[0] == pytest.approx(compiled[0], rel=1e-12, abs=1e-12)
