@@ -1,6 +1,6 @@
 """Hydraulic multi-plate brake (B1 carrier-to-housing, B2 sun1-to-housing).
 
-Three states (MODEL.md §3), with capacity from the actuating pressure P_B:
+Three states (docs/model.md §3), with capacity from the actuating pressure P_B:
 
     disengaged  (P_B <= P0):  T_B = 0
     sliding:                  T_B = -mu_sl·r_B·(P_B - P0)·A_B·N_B·sgn(w)

@@ -17,8 +17,8 @@ Conventions (stated once, used everywhere)
   in firing order (phi_k = phi_1 - k*pi); diagnostics report them in
   cylinder-number order 1, 2, 3, 4.
 * Piston displacement x from TDC (down positive), x(phi) = r(1 - cos phi) +
-  l(1 - sqrt(1 - lambda^2 sin^2 phi)); V = V_c + A_p x, which is MODEL.md's
-  V(phi) = V_s/2 (2/(eps-1) + 1 - cos phi + (1/lambda)(1 - sqrt(...))).
+  l(1 - sqrt(1 - lambda^2 sin^2 phi)); V = V_c + A_p x, which is the
+  V(phi) = V_s/2 (2/(eps-1) + 1 - cos phi + (1/lambda)(1 - sqrt(...))) of docs/model.md §5.
 * Gas: one zone per cylinder, states trapped mass m and temperature T, ideal
   gas P V = m R T with CONSTANT cp, cv (gamma from the data file), internal
   energy U = m cv T, enthalpy of a flow dm cp T (same zero point).

@@ -1,6 +1,6 @@
 """Ravigneaux gear set: geometry, lumped meshes and rigid-limit ratios.
 
-Convention (MODEL.md §3): all angles absolute, one positive direction;
+Convention (docs/model.md §3): all angles absolute, one positive direction;
 phi_x = theta_x - theta_C is a member's angle relative to the carrier. Each
 mesh has a deflection along its line of action, linear in the angles,
 
@@ -90,7 +90,7 @@ class Mesh:
 
 
 def mesh_jacobians(geo: GearGeometry) -> list[tuple[str, np.ndarray]]:
-    """The 12 line-of-action Jacobians g (4 meshes per planet pair), MODEL.md §3."""
+    """The 12 line-of-action Jacobians g (4 meshes per planet pair), docs/model.md §3."""
     out = []
     c = INDEX["carrier"]
     for n, (pa, pb) in enumerate(zip(SHORT_PLANETS, LONG_PLANETS), start=1):

@@ -1,7 +1,7 @@
 """The driveline's rotational degrees of freedom, in one fixed order.
 
 Every body is a 1-DOF rotor with an absolute angle, one positive rotation
-direction for all (MODEL.md §2). The vehicle is *referred to the ring*: its
+direction for all (docs/model.md §2). The vehicle is *referred to the ring*: its
 coordinate is theta_v = i0·x_v / r_v (rad) and its inertia m_v·r_v²/i0², so
 the TI shaft is a plain 1:1 torsional spring between ring and vehicle.
 """

@@ -1,4 +1,4 @@
-"""Vehicle longitudinal dynamics, referred to the ring (MODEL.md §4).
+"""Vehicle longitudinal dynamics, referred to the ring (docs/model.md §4).
 
     m_v·dv/dt = T_TI·i0/r_v - F_res
     F_res = (0.5·C_d·rho·A·v² + m_v·g·f·cos(beta))·sgn(v) + m_v·g·sin(beta)

@@ -1,4 +1,4 @@
-"""Feed-forward torque split of the engine start (MODEL.md §7), pure functions.
+"""Feed-forward torque split of the engine start (docs/model.md §7), pure functions.
 
 Sign convention, stated once: every torque is the torque acting *on* a member
 of the gear set, positive in the common positive rotation direction. So

@@ -2,7 +2,7 @@
 
 Pure Python; no Exudyn. Runs in the ECU at every sample (1 kHz).
 
-Power coupling through the gear set (MODEL.md §1, §7)
+Power coupling through the gear set (docs/model.md §1, §7)
 -----------------------------------------------------
 With ω_S1 = i1·ω_R + (1 − i1)·ω_C and ω_S2 = i2·ω_R + (1 − i2)·ω_C, the motor
 torques T1 (on S1) and T2 (on S2) do the power
@@ -14,7 +14,7 @@ torques T1 (on S1) and T2 (on S2) do the power
 so, with no gear-set inertia, the ring balances D against the load
 (T_r_req = −D, the load's torque on the ring) and the carrier balances C
 against the engine. With the engine stopped (C = 0) the split is
-T1 = 0.243·D, T2 = 0.757·D (MODEL.md §7 check, tested).
+T1 = 0.243·D, T2 = 0.757·D (docs/model.md §7 check, tested).
 
 The rule
 --------
@@ -40,7 +40,7 @@ The rule
 
 Why the ring torque is protected first. D is what the driver feels: a dip in
 D while the engine is being started is a longitudinal jerk, the very index
-(j_max, MODEL.md §8) the start is judged by, and a power-split ECU treats the
+(j_max, docs/model.md §8) the start is judged by, and a power-split ECU treats the
 driver demand as the priority and the engine start as the deferrable task. C
 only sets how fast the engine speeds up; sacrificing it makes the start slower
 (t_start grows), which is the documented effect of a low discharge limit in
@@ -68,8 +68,8 @@ from __future__ import annotations
 
 import math
 
-I1_DEFAULT = -3.179     # MODEL.md §1: i1 = −r_R/r_S1
-I2_DEFAULT = 2.342      # MODEL.md §1: i2 = +r_R/r_S2
+I1_DEFAULT = -3.179     # docs/model.md §1: i1 = −r_R/r_S1
+I2_DEFAULT = 2.342      # docs/model.md §1: i2 = +r_R/r_S2
 _MAX_ITER = 60
 
 

@@ -1,4 +1,4 @@
-"""Mode sequence of the engine start (MODEL.md §7).
+"""Mode sequence of the engine start (docs/model.md §7).
 
     1 EV       B1 locked, MG2 drives
     2 RELEASE  B1 pressure released, the motors hold the engine still

@@ -9,7 +9,7 @@ from bodies import datafile
 from bodies.battery import Battery, bilinear
 from bodies.pmsm import PMSM
 
-# MODEL.md §6 / Table 2 anchor: 52.3 kW charge, 78.8 kW discharge at 30 °C, 35 % SOC.
+# docs/model.md §6 / Table 2 anchor: 52.3 kW charge, 78.8 kW discharge at 30 °C, 35 % SOC.
 ANCHOR = (52.3e3, 78.8e3)
 
 
@@ -103,7 +103,7 @@ def test_soc_bookkeeping_and_energy_split():
 
 def test_energy_balance_with_both_motors():
     """1 s of torque/speed profiles at 1 kHz: chemical energy = mechanical work
-    + motor/inverter losses + I²R losses (MODEL.md §6 power coupling)."""
+    + motor/inverter losses + I²R losses (docs/model.md §6 power coupling)."""
     mg1, mg2 = PMSM(datafile.load("mg1")), PMSM(datafile.load("mg2"))
     b = make()
 

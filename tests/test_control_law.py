@@ -24,7 +24,7 @@ def rigid_accelerations(t1, t2, t_eng, t_ring, lv, j_ring=0.0):
 
 
 def test_sign_check_engine_stopped_no_inertia():
-    """MODEL §7: T_MG1 ≈ 0.243·D, T_MG2 ≈ 0.757·D; i1·T_MG1 + i2·T_MG2 = D; carrier sees nothing."""
+    """docs/model.md §7: T_MG1 ≈ 0.243·D, T_MG2 ≈ 0.757·D; i1·T_MG1 + i2·T_MG2 = D; carrier sees nothing."""
     lv0 = bc.Lever(LV.i1, LV.i2, LV.i0, 0.0, 0.0, 0.0)
     D = 100.0
     t1, t2 = bc.bc_torques(-D, 0.0, 0.0, 0.0, lv0)

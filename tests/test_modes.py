@@ -34,7 +34,7 @@ def test_low_modes_match_numpy(locked):
 
 
 def test_driveline_modes_in_expected_band():
-    """MODEL §11: carrier-locked ≈ 6–10 Hz, carrier-free ≈ 7 and 25 Hz (washers slipping);
+    """docs/model.md §11: carrier-locked ≈ 6–10 Hz, carrier-free ≈ 7 and 25 Hz (washers slipping);
     mesh modes in the kHz range."""
     p = parameters.build(Scenario.from_dict({}))
     locked = linear.undamped_frequencies_Hz(p, carrier_locked=True)

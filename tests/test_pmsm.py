@@ -7,7 +7,7 @@ import pytest
 from bodies import datafile
 from bodies.pmsm import PMSM
 
-# MODEL.md Table 1: maximum torques at low speed.
+# the study's Table 1 (docs/model.md §2): maximum torques at low speed.
 PEAK = {"mg1": 96.0, "mg2": 246.0}
 
 

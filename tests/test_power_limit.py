@@ -27,7 +27,7 @@ def total_power(mg1, mg2, T1, T2, w1, w2, u=U_DC):
 
 
 def test_engine_stopped_split_model_check():
-    """MODEL.md §7: with the engine stopped T_MG1 ≈ 0.243·D, T_MG2 ≈ 0.757·D,
+    """docs/model.md §7: with the engine stopped T_MG1 ≈ 0.243·D, T_MG2 ≈ 0.757·D,
     i1·T1 + i2·T2 = D and the carrier sees no torque."""
     D = 100.0
     T1, T2 = split_for(D, 0.0)

@@ -19,7 +19,7 @@ def test_baseline_metrics_plausible(baseline_result):
     assert m["t0"] < m["tf"]
     s = baseline_result.series
     assert all(np.all(np.isfinite(v)) for v in s.values())
-    # the vehicle keeps accelerating forward through the start (MODEL §11)
+    # the vehicle keeps accelerating forward through the start (docs/model.md §11)
     assert np.all(s["a_vehicle_m_s2"] > 0.0)
     assert np.all(np.diff(s["v_vehicle_m_s"]) > 0.0)
 

@@ -3,7 +3,7 @@
 The file declares the uncertain synthesised parameters (dotted data paths,
 bounds, why each is uncertain), the targets they are fitted to, and, once
 ``hevtwin calibrate`` has run, their fitted values and a record of the fit
-(docs/model.md §8). This module only reads it: every run applies
+(docs/model.md §13). This module only reads it: every run applies
 :func:`calibrated_values` to the component data (twin.scenario); the fit
 itself is the calibrate workflow (twin.workflows.calibrate).
 """

@@ -1,4 +1,4 @@
-"""Evaluation indexes of an engine start (MODEL.md §8).
+"""Evaluation indexes of an engine start (docs/model.md §8).
 
 Vehicle jerk. The vehicle's longitudinal acceleration a_v is the solver's
 acceleration of the vehicle coordinate (a_v = r_v/i0 · theta_v''), recorded

@@ -31,7 +31,7 @@ def piston_kinematics(phi_rad, r_m: float, lambda_s: float):
 
 
 def cylinder_volume_m3(phi_rad, V_s_m3: float, eps: float, lambda_s: float):
-    """MODEL.md §5 cylinder volume V(phi) = V_s/2 (2/(eps-1) + 1 - cos phi + (1/lambda)(1 - sqrt(1 - lambda^2 sin^2 phi)))."""
+    """docs/model.md §5 cylinder volume V(phi) = V_s/2 (2/(eps-1) + 1 - cos phi + (1/lambda)(1 - sqrt(1 - lambda^2 sin^2 phi)))."""
     s = np.sin(phi_rad)
     return 0.5 * V_s_m3 * (2.0 / (eps - 1.0) + 1.0 - np.cos(phi_rad)
                            + (1.0 - np.sqrt(1.0 - lambda_s**2 * s * s)) / lambda_s)

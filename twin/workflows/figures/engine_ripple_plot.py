@@ -1,7 +1,7 @@
 """Report figure: motored ripple torque T_ERT of the cylinder model against crank angle.
 
 Constant crank speed, periodic steady state (two warm-up cycles), baseline
-settings (MODEL.md Table 2: 25 °C coolant, 101 kPa, IVC 50°, ICA 95°, ERT 1).
+settings (the study's Table 2, docs/model.md §9: 25 °C coolant, 101 kPa, IVC 50°, ICA 95°, ERT 1).
 Usage: ``python -m twin.workflows.figures.engine_ripple_plot out.png``.
 """
 from __future__ import annotations
