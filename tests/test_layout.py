@@ -146,3 +146,11 @@ print(json.dumps({{"failed": failed, "workflows_loaded_by_core": loaded}}))
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out == {"failed": {}, "workflows_loaded_by_core": []}
+
+
+def test_pyproject_lists_every_package():
+    """An installed hevtwin has every room: each package folder is in [tool.setuptools] packages."""
+    import tomllib
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {m for m, path in modules().items() if path.name == "__init__.py"}
+    assert listed == found
