@@ -1,4 +1,4 @@
-"""Torque limitation by envelopes and battery power: the coupling rule of bodies/power_limit.py."""
+"""Torque limitation by envelopes and battery power: the coupling rule of controllers/power_limit.py."""
 import time
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 
 from bodies import datafile
 from bodies.pmsm import PMSM
-from bodies.power_limit import (carrier_speed_rad_s, carrier_torque_Nm, limit_motor_torques,
+from controllers.power_limit import (carrier_speed_rad_s, carrier_torque_Nm, limit_motor_torques,
                                 ring_torque_Nm, split_for)
 
 I1, I2 = -3.179, 2.342
@@ -27,7 +27,7 @@ def total_power(mg1, mg2, T1, T2, w1, w2, u=U_DC):
 
 
 def test_engine_stopped_split_model_check():
-    """MODEL.md §7: with the engine stopped T_MG1 ≈ 0.243·D, T_MG2 ≈ 0.757·D,
+    """docs/model.md §7: with the engine stopped T_MG1 ≈ 0.243·D, T_MG2 ≈ 0.757·D,
     i1·T1 + i2·T2 = D and the carrier sees no torque."""
     D = 100.0
     T1, T2 = split_for(D, 0.0)

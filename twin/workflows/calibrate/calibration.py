@@ -5,8 +5,8 @@ bounds, why each is uncertain) and the targets (metric values of the baseline
 and of variants of it). ``calibrate()`` fits the parameters with a Latin-
 hypercube start followed by a bounded Nelder–Mead search on the relative
 errors, and writes the fitted values and a record (targets, achieved values,
-date, evaluations) back into the file. ``calibrated_values()`` is what every
-run applies to the component data.
+date, evaluations) back into the file. Reading the file (``calibrated_values()``,
+what every run applies to the component data) is the core's: twin/calibrated.py.
 """
 from __future__ import annotations
 
@@ -14,38 +14,21 @@ import datetime as _dt
 import json
 import math
 import time
-import tomllib
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ScenarioError
+from twin.calibrated import CALIBRATION_FILE, _spec, calibrated_values, spec  # noqa: F401 (re-exported)
+from twin.errors import ScenarioError
 
-CALIBRATION_FILE = Path(__file__).resolve().parents[1] / "scenarios" / "data" / "calibration.toml"
-BASE_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "baseline.toml"
-
-
-@lru_cache(maxsize=None)
-def _spec(path: str) -> dict:
-    with open(path, "rb") as fh:
-        return tomllib.load(fh)
-
-
-def spec(path: Path = CALIBRATION_FILE) -> dict:
-    return _spec(str(path)) if Path(path).is_file() else {"parameters": {}, "targets": {}}
-
-
-def calibrated_values(path: Path = CALIBRATION_FILE) -> dict[str, float]:
-    """{dotted data path: fitted value} of the parameters that have a value."""
-    return {k: v["value"] for k, v in spec(path).get("parameters", {}).items() if "value" in v}
+BASE_SCENARIO = Path(__file__).resolve().parents[3] / "scenarios" / "baseline.toml"
 
 
 # --- objective ------------------------------------------------------------------------------------
 def _evaluate(args):
     """One target run (in a worker process). Returns (target name, metrics subset or error)."""
     name, overrides = args
-    from . import api
+    from twin import api
     try:
         m = api.run(api.load_scenario(BASE_SCENARIO, overrides)).metrics
         return name, {"j_max": m["j_max"], "t_start": m["t_start"], "status": m["status"],
@@ -174,7 +157,7 @@ def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start
     if len(params) > 10:
         raise ScenarioError(f"{path}: {len(params)} parameters declared; calibrate at most 10")
     names = list(params)
-    from .scenario import validate_key
+    from twin.scenario import validate_key
     for n in names:
         validate_key(n, 0.5 * (params[n]["lo"] + params[n]["hi"]))
     lo = [params[n]["lo"] for n in names]
@@ -330,3 +313,30 @@ def write_file(path: Path, sp: dict, values: dict, record: dict) -> None:
             out.append(f"{json.dumps(name)} = {_toml_value(v)}\n")
     Path(path).write_text("".join(out))
     _spec.cache_clear()
+
+
+def calibration_report(rec: dict, values: dict, ident_md: str) -> str:
+    """docs/calibration.md: the fitted values, per-target achieved value and error, identifiability."""
+    lines = ["# Calibration record", "",
+             f"Written by `hevtwin calibrate` on {rec['date']}: {rec['optimizer']}, "
+             f"{rec['evaluations']} evaluations, {rec['wall_s']:.0f} s wall, objective {rec['objective']:.4g}. "
+             "Declared parameters and the reasons they are uncertain: `scenarios/data/calibration.toml`.", "",
+             "## Fitted parameters", "", "| parameter | value |", "|---|---|"]
+    lines += [f"| `{k}` | {v:.6g} |" for k, v in values.items()]
+    lines += ["", "## Targets (the study's published numbers)", "",
+              "| target | study | twin before | twin after | error |", "|---|---|---|---|---|"]
+    for name, t in rec["targets"].items():
+        for m, goal in t.items():
+            if m not in ("j_max", "t_start"):
+                continue
+            b = rec.get("before", {}).get(name, {}).get(m)
+            a = rec["achieved"].get(name, {}).get(m)
+            e = rec["relative_error"].get(f"{name}.{m}")
+            fmt = (lambda x: "—" if x is None else f"{x:.4g}")
+            lines.append(f"| {name}.{m} | {goal:g} | {fmt(b)} | {fmt(a)} | "
+                         f"{'—' if e is None else f'{100 * e:+.1f} %'} |")
+    lines += ["", "## Identifiability", "",
+              "Change of each target's relative error when a parameter moves over its whole declared "
+              "range (forward differences at the fit): a column of zeros is a parameter no target pins; "
+              "a row of zeros, a target no parameter moves.", "", ident_md]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,41 @@
+"""``hevtwin calibrate [--workers N] [--starts N] [--maxfev N] [--dry-run] [--finish-from HISTORY]``."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def cmd_calibrate(args) -> int:
+    from twin.workflows.calibrate.calibration import (CALIBRATION_FILE, calibrate, calibration_report,
+                                                      identifiability_markdown)
+    out = calibrate(workers=args.workers, n_start=args.starts, maxfev=args.maxfev, write=not args.dry_run,
+                    log=lambda s: print(s, file=sys.stderr),
+                    finish_from=Path(args.finish_from) if args.finish_from else None)
+    rec = out["record"]
+    print(f"calibrated {len(out['values'])} parameters in {rec['evaluations']} evaluations "
+          f"({rec['wall_s']:.0f} s); objective {rec['objective']:.4g}")
+    for k, v in out["values"].items():
+        print(f"  {k:<48} = {v:.6g}")
+    for k, e in rec["relative_error"].items():
+        print(f"  {k:<24} error {100 * e:+6.2f} %")
+    if not args.dry_run:
+        print(f"written to {CALIBRATION_FILE}")
+        md = Path("docs") / "calibration.md"
+        if md.parent.is_dir():
+            md.write_text(calibration_report(rec, out["values"], identifiability_markdown(rec)))
+            print(f"record and identifiability table: {md}")
+    return 0
+
+
+def add_subcommand(sub) -> None:
+    c = sub.add_parser("calibrate", help="fit the uncertain parameters of scenarios/data/calibration.toml "
+                                         "to the study's published numbers")
+    c.add_argument("--workers", type=int, metavar="N", help="worker processes (default: cores)")
+    c.add_argument("--starts", type=int, default=40, metavar="N", help="Latin-hypercube start points (40)")
+    c.add_argument("--maxfev", type=int, default=25, metavar="N",
+                   help="least-squares steps after the start (25; each costs one Jacobian)")
+    c.add_argument("--dry-run", action="store_true", help="fit and print, but do not write the file")
+    c.add_argument("--finish-from", metavar="HISTORY",
+                   help="no search: take the best evaluation of an interrupted calibration's history "
+                        "(JSON lines), compute its identifiability table and write the record")
+    c.set_defaults(func=cmd_calibrate)
