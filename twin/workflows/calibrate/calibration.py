@@ -324,7 +324,7 @@ def calibration_report(rec: dict, values: dict, ident_md: str) -> str:
              "## Fitted parameters", "", "| parameter | value |", "|---|---|"]
     lines += [f"| `{k}` | {v:.6g} |" for k, v in values.items()]
     lines += ["", "## Targets (the study's published numbers)", "",
-              "| target | study | twin before | twin after | error |", "|---|---|---|---|---|"]
+              "| target | study | at the start of the fit | fitted | error |", "|---|---|---|---|---|"]
     for name, t in rec["targets"].items():
         for m, goal in t.items():
             if m not in ("j_max", "t_start"):
