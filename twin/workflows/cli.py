@@ -16,7 +16,9 @@ import sys
 
 from twin.errors import HevtwinError
 from twin.workflows.calibrate import cli as calibrate_cli
+from twin.workflows.optimize import cli as optimize_cli
 from twin.workflows.run import cli as run_cli
+from twin.workflows.sensitivity import cli as sensitivity_cli
 from twin.workflows.study import cli as study_cli
 from twin.workflows.tune import cli as tune_cli
 from twin.workflows.validate import cli as validate_cli
@@ -29,6 +31,8 @@ SUBCOMMANDS = (
     calibrate_cli.add_subcommand,    # hevtwin calibrate: twin/workflows/calibrate/
     validate_cli.add_subcommand,     # hevtwin validate:  twin/workflows/validate/
     tune_cli.add_subcommand,         # hevtwin tune:      twin/workflows/tune/
+    sensitivity_cli.add_subcommand,  # hevtwin sensitivity: twin/workflows/sensitivity/
+    optimize_cli.add_subcommand,     # hevtwin optimize:  twin/workflows/optimize/
 )
 
 

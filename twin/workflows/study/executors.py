@@ -25,11 +25,22 @@ def one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}"[:400]
 
 
-def run_tree(tree: dict, expected_hash: str | None = None) -> dict:
+def load_evaluator(spec: str) -> Callable[[dict], dict]:
+    """The function named by "package.module:function" (a stand-in for the twin, e.g. in tests)."""
+    import importlib
+    module, _, name = spec.partition(":")
+    if not module or not name:
+        raise ValueError(f"evaluator must be 'module:function', got {spec!r}")
+    return getattr(importlib.import_module(module), name)
+
+
+def run_tree(tree: dict, expected_hash: str | None = None, evaluator: str | None = None) -> dict:
     """Simulate one resolved scenario; ``{"metrics": dict | None, "error": str | None, "wall_s": float}``.
 
     Never raises (except KeyboardInterrupt): a diverged run, a value the
     scenario rejects at run time, or a bug is returned as its one-line error.
+    ``evaluator`` ("module:function") replaces the twin: it gets the resolved
+    scenario tree and returns the metrics dict (with ``status`` and the outputs).
     """
     t = time.perf_counter()
     try:
@@ -39,8 +50,11 @@ def run_tree(tree: dict, expected_hash: str | None = None) -> dict:
         if expected_hash is not None and sc.hash() != expected_hash:
             raise RuntimeError(f"scenario hash changed on the worker ({sc.hash()} != {expected_hash}); "
                                "is the worker running another hevtwin version?")
-        res = api.run(sc)
-        out = {"metrics": _jsonable(res.metrics), "error": None}
+        if evaluator:
+            metrics = load_evaluator(evaluator)(tree)
+        else:
+            metrics = api.run(sc).metrics
+        out = {"metrics": _jsonable(metrics), "error": None}
     except Exception as exc:  # noqa: BLE001 - recorded, the study goes on
         out = {"metrics": None, "error": one_line(exc)}
     out["wall_s"] = time.perf_counter() - t
@@ -59,27 +73,28 @@ def default_workers() -> int:
 
 
 def execute(tasks: Iterable[Task], on_done: OnDone, workers: int | None = None,
-            scheduler: str | None = None) -> None:
+            scheduler: str | None = None, evaluator: str | None = None) -> None:
     """Run every task; call ``on_done(hash, outcome)`` in this process as each finishes.
 
     ``scheduler`` (a Dask scheduler address) wins over ``workers``;
     ``workers=1`` runs serially in this process; otherwise a local process
-    pool with ``workers`` processes (default: every usable core).
+    pool with ``workers`` processes (default: every usable core). ``evaluator``:
+    see :func:`run_tree`.
     """
     tasks = list(tasks)
     if not tasks:
         return
     if scheduler:
-        _execute_dask(tasks, on_done, scheduler)
+        _execute_dask(tasks, on_done, scheduler, evaluator)
         return
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ValueError("workers must be >= 1")
     if workers == 1 or len(tasks) == 1:
         for h, tree in tasks:
-            on_done(h, run_tree(tree, h))
+            on_done(h, run_tree(tree, h, evaluator) if evaluator else run_tree(tree, h))
         return
-    _execute_pool(tasks, on_done, min(workers, len(tasks)))
+    _execute_pool(tasks, on_done, min(workers, len(tasks)), evaluator)
 
 
 def _mp_context():
@@ -90,10 +105,10 @@ def _mp_context():
     return mp.get_context("spawn")
 
 
-def _execute_pool(tasks: list[Task], on_done: OnDone, workers: int) -> None:
+def _execute_pool(tasks: list[Task], on_done: OnDone, workers: int, evaluator: str | None = None) -> None:
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context())
     try:
-        futures = {pool.submit(run_tree, tree, h): h for h, tree in tasks}
+        futures = {pool.submit(run_tree, tree, h, evaluator): h for h, tree in tasks}
         for fut in as_completed(futures):
             h = futures[fut]
             try:
@@ -107,7 +122,7 @@ def _execute_pool(tasks: list[Task], on_done: OnDone, workers: int) -> None:
     pool.shutdown(wait=True)
 
 
-def _execute_dask(tasks: list[Task], on_done: OnDone, address: str) -> None:
+def _execute_dask(tasks: list[Task], on_done: OnDone, address: str, evaluator: str | None = None) -> None:
     from twin.errors import HevtwinError
     try:
         from dask.distributed import Client, as_completed as dask_completed
@@ -120,7 +135,7 @@ def _execute_dask(tasks: list[Task], on_done: OnDone, address: str) -> None:
     futures: dict = {}
     try:
         for h, tree in tasks:
-            futures[client.submit(run_tree, tree, h, pure=False)] = h
+            futures[client.submit(run_tree, tree, h, evaluator, pure=False)] = h
         for fut in dask_completed(list(futures)):
             h = futures[fut]
             try:

@@ -260,9 +260,24 @@ class Run:
                 "overrides": json.dumps(self.overrides, ensure_ascii=False)}
 
 
+def make_run(index: int, study: str, factor: str, value: Any, point: str | None, base: Scenario,
+             varied: dict[str, Any], fixed: dict[str, Any] | None = None) -> Run:
+    """One run: ``base`` with ``varied`` applied (a value the scenario rejects is the run's error).
+
+    ``fixed`` is what the base already carries on top of its file; the row's ``overrides`` column
+    shows ``fixed`` then ``varied``.
+    """
+    from .executors import one_line
+    try:
+        sc = base.with_overrides(varied)
+        tree, h, err = sc.to_tree(), sc.hash(), ""
+    except ScenarioError as exc:
+        tree, h, err = None, "", one_line(exc)
+    return Run(index, study, factor, value, point, {**(fixed or {}), **varied}, tree, h, err)
+
+
 def expand(study: Study) -> list[Run]:
     """Every run of the study, in a fixed order (study, factor, value, point)."""
-    from .executors import one_line
     runs: list[Run] = []
     for spec in study.specs:
         items = ([(key, v, {key: v}) for key, values in spec.sweep.items() for v in values]
@@ -270,12 +285,7 @@ def expand(study: Study) -> list[Run]:
         for factor, value, ov in items:
             for point in spec.points or [None]:
                 varied = {**ov, **({POINT_KEY: point} if point else {})}
-                try:
-                    sc = spec.base.with_overrides(varied)
-                    tree, h, err = sc.to_tree(), sc.hash(), ""
-                except ScenarioError as exc:
-                    tree, h, err = None, "", one_line(exc)
-                runs.append(Run(len(runs), spec.name, factor, value, point, {**spec.fixed, **varied}, tree, h, err))
+                runs.append(make_run(len(runs), spec.name, factor, value, point, spec.base, varied, spec.fixed))
     return runs
 
 
@@ -323,14 +333,19 @@ def read_table(path: Path) -> list[dict[str, str]]:
     return [r for r in reader if None not in r and None not in r.values()]
 
 
+FSYNC_EVERY_S = 1.0
+
+
 class TableWriter:
-    """Appends rows as they come (flushed to disk per row); rewrites the file sorted at the end."""
+    """Appends rows as they come (flushed per row, fsync'd at most every FSYNC_EVERY_S); rewrites
+    the file sorted at the end."""
 
     def __init__(self, path: Path, rows: list[dict[str, str]]):
         self.path = path
         self._write_all(rows)
         self._fh = path.open("a", newline="", encoding="utf-8")
         self._w = csv.DictWriter(self._fh, COLUMNS, lineterminator="\n")
+        self._synced = time.monotonic()
 
     def _write_all(self, rows):
         tmp = self.path.with_name(self.path.name + ".tmp")
@@ -342,8 +357,11 @@ class TableWriter:
 
     def append(self, row: dict[str, str]) -> None:
         self._w.writerow(row)
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        self._fh.flush()                   # a crash of this process loses no finished row
+        now = time.monotonic()
+        if now - self._synced >= FSYNC_EVERY_S:   # on disk (power loss) at most a second later
+            os.fsync(self._fh.fileno())
+            self._synced = now
 
     def close(self, rows: list[dict[str, str]] | None = None) -> None:
         self._fh.close()
@@ -416,6 +434,76 @@ class StudySummary:
                 f"table   {self.table}\nreport  {self.report}")
 
 
+def finished_cells(rows: list[dict[str, str]]) -> dict[str, dict[str, str]]:
+    """Result cells of the rows that need no rerun (status ok or not_started), by scenario hash."""
+    return {r["scenario_hash"]: {c: r[c] for c in RESULT_COLUMNS}
+            for r in rows if r["scenario_hash"] and r["status"] in ("ok", "not_started")}
+
+
+def execute_runs(runs: list[Run], table: Path, workers: int | None = None, scheduler: str | None = None,
+                 resume: bool = False, progress: TextIO | None = None, evaluator: str | None = None,
+                 done: dict[str, dict[str, str]] | None = None, bar: Progress | None = None,
+                 ) -> tuple[list[dict[str, str]], int, int]:
+    """Execute runs into the results table ``table``; ``(rows in run order, simulated, reused)``.
+
+    The table is rewritten with the rows known at the start, then appended (and flushed) per
+    finished run, and rewritten sorted at the end; an interruption leaves every finished row.
+    ``resume``: the table's ok / not_started rows whose hash belongs to a run are reused, the
+    rest (failed rows included) run again. ``done`` (scenario hash -> result cells) is a cache
+    the caller keeps across calls: read, and updated with every outcome (failed ones too).
+    ``evaluator``: "module:function" run instead of the twin on each resolved scenario (see
+    executors.run_tree). ``bar``: a progress bar to advance (default: a new one over these runs).
+    """
+    from . import executors
+    done = {} if done is None else done
+    previous = read_table(table) if resume and table.is_file() else []
+    from_table = finished_cells(previous)
+    known = {**from_table, **done}
+
+    by_hash: dict[str, list[Run]] = {}
+    rows: dict[int, dict[str, str]] = {}
+    for run in runs:
+        if not run.hash:
+            rows[run.index] = {**run.key_cells(), **{c: "" for c in RESULT_COLUMNS},
+                               "status": "error", "error": run.error}
+        elif run.hash in known:
+            rows[run.index] = {**run.key_cells(), **known[run.hash]}
+        else:
+            by_hash.setdefault(run.hash, []).append(run)
+    reused = sum(1 for r in runs if r.hash in from_table and r.hash not in done)
+    wanted = {r.hash for r in runs}
+    if resume:
+        stale = sum(1 for r in previous if r["scenario_hash"] not in wanted)
+        print(f"resume: {reused} of {len(runs)} runs already in {table}"
+              + (f"; {stale} old rows match no run and are dropped" if stale else ""),
+              file=sys.stderr if progress is None else progress)
+    done.update({h: cells for h, cells in from_table.items() if h in wanted})
+
+    writer = TableWriter(table, list(rows.values()))
+    bar = Progress(len(by_hash), progress) if bar is None else bar
+    executed = 0
+
+    def on_done(h: str, outcome: dict) -> None:
+        nonlocal executed
+        executed += 1
+        cells = {**result_cells(outcome), "scenario_hash": h}       # failed runs keep their scenario's hash
+        done[h] = cells
+        for run in by_hash[h]:
+            rows[run.index] = {**run.key_cells(), **cells}
+            writer.append(rows[run.index])
+        bar.update(failed=cells["status"] == "error")
+
+    tasks = [(h, rs[0].tree) for h, rs in by_hash.items()]      # in run order (dicts keep insertion order)
+    try:
+        executors.execute(tasks, on_done, workers=workers, scheduler=scheduler, evaluator=evaluator)
+    except BaseException:
+        writer.close()            # what finished stays in the table; --resume picks up from there
+        raise
+    final = [rows[i] for i in sorted(rows)]
+    writer.close(final)
+    return final, executed, reused
+
+
 def default_out(study_path: str | Path) -> Path:
     return Path("results") / "studies" / Path(study_path).stem
 
@@ -424,7 +512,6 @@ def run_study(path: str | Path, out: str | Path | None = None, workers: int | No
               scheduler: str | None = None, resume: bool = False, overrides: dict[str, Any] | None = None,
               report: bool = True, progress: TextIO | None = None) -> StudySummary:
     """Validate, expand and execute a study; write the table (as runs finish) and the report."""
-    from . import executors
     t_start = time.perf_counter()
     if workers is not None and workers < 1:
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
@@ -434,52 +521,8 @@ def run_study(path: str | Path, out: str | Path | None = None, workers: int | No
     out.mkdir(parents=True, exist_ok=True)
     table = out / TABLE
 
-    done: dict[str, dict[str, str]] = {}       # scenario hash -> result cells of a finished run
-    previous = read_table(table) if resume and table.is_file() else []
-    for r in previous:                          # failed rows are run again
-        if r["scenario_hash"] and r["status"] in ("ok", "not_started"):
-            done[r["scenario_hash"]] = {c: r[c] for c in RESULT_COLUMNS}
-
-    by_hash: dict[str, list[Run]] = {}
-    rows: dict[int, dict[str, str]] = {}
-    for run in runs:
-        if not run.hash:
-            rows[run.index] = {**run.key_cells(), **{c: "" for c in RESULT_COLUMNS},
-                               "status": "error", "error": run.error}
-        elif run.hash in done:
-            rows[run.index] = {**run.key_cells(), **done[run.hash]}
-        else:
-            by_hash.setdefault(run.hash, []).append(run)
-    reused = sum(1 for r in runs if r.hash in done)
-    if resume:
-        wanted = {r.hash for r in runs}
-        stale = sum(1 for r in previous if r["scenario_hash"] not in wanted)
-        print(f"resume: {reused} of {len(runs)} runs already in {table}"
-              + (f"; {stale} old rows match no run of this study and are dropped" if stale else ""),
-              file=sys.stderr if progress is None else progress)
-
-    writer = TableWriter(table, list(rows.values()))
-    bar = Progress(len(by_hash), progress)
-    executed = 0
-
-    def on_done(h: str, outcome: dict) -> None:
-        nonlocal executed
-        executed += 1
-        cells = {**result_cells(outcome), "scenario_hash": h}       # failed runs keep their scenario's hash
-        for run in by_hash[h]:
-            rows[run.index] = {**run.key_cells(), **cells}
-            writer.append(rows[run.index])
-        bar.update(failed=cells["status"] == "error")
-
-    tasks = [(h, rs[0].tree) for h, rs in by_hash.items()]      # in run order (dicts keep insertion order)
-    try:
-        executors.execute(tasks, on_done, workers=workers, scheduler=scheduler)
-    except BaseException:
-        writer.close()            # what finished stays in the table; --resume picks up from there
-        raise
-    final = [rows[i] for i in sorted(rows)]
-    writer.close(final)
-
+    final, executed, reused = execute_runs(runs, table, workers=workers, scheduler=scheduler, resume=resume,
+                                           progress=progress)
     report_path = None
     if report:
         from .report import write_report

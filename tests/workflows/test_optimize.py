@@ -1,0 +1,140 @@
+"""hevtwin optimize: the known minimum of a stand-in, the Pareto front, --resume, a smoke run on the
+twin, malformed specs."""
+import csv
+import io
+import json
+import textwrap
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from twin.errors import ScenarioError
+from twin.workflows.cli import main
+from twin.workflows.optimize.optimize import load_spec, run_optimize
+from twin.workflows.study.standins import BOWL_MIN
+from twin.workflows.study.study import read_table
+
+ROOT = Path(__file__).resolve().parents[2]
+BASE = json.dumps(str(ROOT / "scenarios" / "baseline.toml"))
+BOWL = "twin.workflows.study.standins:bowl"
+
+SPEC = f"""
+base = {BASE}
+points = ["A", "C"]
+mode = "constrained"
+t_start_max = 0.5
+trials = 60
+batch = 8
+seed = 1
+[variables]
+"control.scurve_a" = [5, 300]
+"engine.ivc_deg" = [50, 150]
+"control.compensation" = {{ values = [false, true] }}
+[compare]
+BC = {{}}
+synthesis = {{ "engine.ivc_deg" = 150, "control.compensation" = true }}
+"""
+
+
+def write(tmp: Path, text: str, name: str = "spec.toml") -> Path:
+    p = tmp / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+def trials(out: Path) -> list[dict]:
+    with (out / "trials.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_the_optimiser_finds_the_known_minimum_of_a_stand_in(tmp_path):
+    out = tmp_path / "out"
+    s = run_optimize(write(tmp_path, SPEC), out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    assert s.trials == 60 and s.new_trials == 60
+    assert s.best["control.compensation"] is False
+    assert s.best["control.scurve_a"] == pytest.approx(BOWL_MIN["control.scurve_a"], abs=8)
+    assert s.best["engine.ivc_deg"] == pytest.approx(BOWL_MIN["engine.ivc_deg"], abs=8)
+    assert 10.0 <= s.best_values[0] < 10.8            # the minimum is 10 (worst point A)
+    best = tomllib.loads((out / "best.toml").read_text())
+    assert best["control"]["scurve_a"] == s.best["control.scurve_a"] and best["control"]["compensation"] is False
+    with (out / "points.csv").open() as fh:
+        pts = {r["point"]: r for r in csv.DictReader(fh)}
+    assert set(pts) == {"A", "C", "worst"}
+    assert float(pts["A"]["optimum j_max"]) == pytest.approx(s.best_values[0])
+    assert float(pts["C"]["BC j_max"]) == pytest.approx(20.0)    # a = 100, IVC 50: 4 + 16
+    for f in ("pareto.png", "report.md", "report.html", "results.csv", "optuna.db"):
+        assert (out / f).is_file(), f
+    # the bound: no feasible trial is slower than it, and the optimum is feasible
+    assert all(float(t["t_start_worst"]) <= 0.5 for t in trials(out) if t["feasible"] == "True")
+
+
+def test_pareto_mode_front_and_resume(tmp_path):
+    spec = write(tmp_path, SPEC.replace('mode = "constrained"', 'mode = "pareto"').replace("trials = 60", "trials = 12"))
+    out = tmp_path / "out"
+    first = run_optimize(spec, out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    rows = trials(out)
+    front = [(float(t["j_max_worst"]), float(t["t_start_worst"])) for t in rows if t["pareto"] == "True"]
+    done = [(float(t["j_max_worst"]), float(t["t_start_worst"])) for t in rows if t["state"] == "COMPLETE"]
+    assert front and all(not (j2 <= j and t2 <= t and (j2, t2) != (j, t)) for j, t in front for j2, t2 in done)
+    # resume: 6 more trials, the 12 done stay (their runs are not simulated again)
+    hashes = {r["scenario_hash"] for r in read_table(out / "results.csv")}
+    again = run_optimize(spec, out=out, workers=1, evaluator=BOWL, resume=True, trials=18, progress=io.StringIO())
+    assert again.trials == 18 and again.new_trials == 6
+    # only the new trials' new settings ran (the comparisons and the earlier trials came from the table)
+    assert 0 < again.executed <= 6 * 2
+    assert len({r["scenario_hash"] for r in read_table(out / "results.csv")} - hashes) == again.executed
+    assert [t["j_max_worst"] for t in trials(out)][:12] == [t["j_max_worst"] for t in rows]
+    # without --resume the search starts again
+    fresh = run_optimize(spec, out=out, workers=1, evaluator=BOWL, trials=6, progress=io.StringIO())
+    assert fresh.trials == 6
+    assert first.executed >= 12 * 2
+
+
+def test_smoke_on_the_twin(tmp_path):
+    spec = write(tmp_path, f"""
+        base = {BASE}
+        points = ["C", "E"]
+        t_start_max = 1.0
+        trials = 2
+        batch = 2
+        [fixed]
+        "engine.model" = "mean"
+        "simulation.end_time_s" = 1.0
+        [variables]
+        "control.scurve_b" = [300, 500]
+        "control.ring_priority" = {{ values = [false, true] }}
+        [compare]
+        BC = {{}}
+        """)
+    out = tmp_path / "out"
+    s = run_optimize(spec, out=out, workers=1, progress=io.StringIO())
+    assert s.trials == 2 and s.executed <= 2 * 2 + 2 + 2
+    for f in ("best.toml", "trials.csv", "points.csv", "pareto.png", "report.md", "results.csv"):
+        assert (out / f).stat().st_size > 0, f
+    report = (out / "report.md").read_text()
+    assert "| C |" in report and "| worst |" in report
+
+
+@pytest.mark.parametrize("top, tables, field", [
+    ('mode = "fastest"', "", "mode: expected one of"),
+    ('mode = "constrained"', "", "t_start_max: the constrained mode needs"),
+    ("t_start_max = -1", "", "t_start_max: expected a positive"),
+    ('points = ["A", "Z"]', "", "points:"),
+    ("trials = 0", "", "top level.trials"),
+    ("", '[uncertain]\n"engine.ivc_deg" = [50, 60]', "uncertain.engine.ivc_deg: a decision variable"),
+    ("", "[compare]\noptimum = {}", "compare.optimum"),
+    ("", '[compare]\nBC = { "engine.ivc_deg" = 999 }', "compare.BC"),
+])
+def test_a_malformed_spec_names_the_field(tmp_path, top, tables, field):
+    spec = write(tmp_path, f'base = {BASE}\n{top}\n[variables]\n"engine.ivc_deg" = [50, 150]\n{tables}\n')
+    with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
+        load_spec(spec)
+
+
+def test_a_malformed_spec_is_one_line_exit_2(tmp_path, capsys):
+    spec = write(tmp_path, f'base = {BASE}\n[variables]\n"control.scurve_a" = {{ range = [5, 300], log = "yes" }}\n')
+    assert main(["optimize", str(spec), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "variables.control.scurve_a.log" in err
+    assert not (tmp_path / "o").exists()

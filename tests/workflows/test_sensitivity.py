@@ -1,0 +1,179 @@
+"""hevtwin sensitivity: known indices of a stand-in (Ishigami), Morris screening, a smoke run on the
+twin, --resume, malformed specs."""
+import csv
+import io
+import json
+import math
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from twin.errors import ScenarioError
+from twin.workflows.cli import main
+from twin.workflows.sensitivity.sensitivity import load_spec, run_sensitivity
+from twin.workflows.study.standins import ISHIGAMI_KEYS, ishigami_indices
+from twin.workflows.study.study import read_table
+
+ROOT = Path(__file__).resolve().parents[2]
+BASE = json.dumps(str(ROOT / "scenarios" / "baseline.toml"))
+ISHIGAMI = "twin.workflows.study.standins:ishigami"
+DEAD = "engine.manifold_pressure_kPa"
+PI = math.pi
+
+STANDIN = f"""
+base = {BASE}
+methods = ["sobol", "morris"]
+[sobol]
+n = 256
+[morris]
+trajectories = 30
+[factors]
+"{ISHIGAMI_KEYS[0]}" = [{-PI!r}, {PI!r}]
+"{ISHIGAMI_KEYS[1]}" = [{-PI!r}, {PI!r}]
+"{ISHIGAMI_KEYS[2]}" = [{-PI!r}, {PI!r}]
+"{DEAD}" = [50, 101]
+"""
+
+
+def write(tmp: Path, text: str, name: str = "spec.toml") -> Path:
+    p = tmp / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+def indices(out: Path) -> dict:
+    with (out / "indices.csv").open() as fh:
+        return {(r["method"], r["output"], r["factor"]): r for r in csv.DictReader(fh)}
+
+
+@pytest.fixture(scope="module")
+def standin(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ishigami")
+    out = tmp / "out"
+    summary = run_sensitivity(write(tmp, STANDIN), out=out, workers=1, evaluator=ISHIGAMI, progress=io.StringIO())
+    return summary, out, tmp
+
+
+def test_sobol_recovers_the_ishigami_indices_within_their_cis(standin):
+    _, out, _ = standin
+    ix = indices(out)
+    for key, (s1, st) in ishigami_indices().items():
+        r = ix[("sobol", "j_max", key)]
+        assert abs(float(r["S1"]) - s1) <= float(r["S1_conf"]), (key, r["S1"], s1, r["S1_conf"])
+        assert abs(float(r["ST"]) - st) <= float(r["ST_conf"]), (key, r["ST"], st, r["ST_conf"])
+        assert float(r["ST_conf"]) < 0.2                   # the CIs are not uselessly wide
+    dead = ix[("sobol", "j_max", DEAD)]
+    assert abs(float(dead["ST"])) < 1e-9
+    # x3 acts only with x1: the report names it as interacting
+    report = (out / "report.md").read_text()
+    sobol_j = report.split("**j_max, Sobol'.**")[1].split("Negligible")[0]
+    interacting = sobol_j.split("Interacting")[1]
+    assert f"`{ISHIGAMI_KEYS[2]}` (0.2" in interacting and ISHIGAMI_KEYS[1] not in interacting
+
+
+def test_morris_ranks_the_dead_factor_last(standin):
+    _, out, _ = standin
+    ix = indices(out)
+    for output in ("j_max", "t_start"):
+        ranks = {k: int(r["rank"]) for (m, o, k), r in ix.items() if m == "morris" and o == output}
+        assert ranks[DEAD] == len(ranks) if output == "j_max" else ranks[DEAD] >= 3
+        assert float(ix[("morris", output, DEAD)]["mu_star"]) == 0.0
+    # t_start = x1 + 2 x2: mu* = 2 pi and 4 pi exactly (the whole range per elementary step of the grid)
+    assert float(ix[("morris", "t_start", ISHIGAMI_KEYS[1])]["mu_star"]) == pytest.approx(4 * PI)
+    assert int(ix[("morris", "j_max", ISHIGAMI_KEYS[1])]["rank_half"]) <= 2
+
+
+def test_every_file_and_the_half_size_stability(standin):
+    summary, out, _ = standin
+    for f in ("sample.csv", "results.csv", "indices.csv", "report.md", "report.html",
+              "figures/morris_j_max.png", "figures/sobol_t_start.png"):
+        assert (out / f).is_file(), f
+    assert summary.runs == 256 * 6 + 30 * 5 and summary.errors == 0
+    assert "Ranking stability" in (out / "report.md").read_text()
+
+
+def test_resume_reruns_only_the_missing_samples(tmp_path):
+    spec = write(tmp_path, STANDIN.replace("n = 256", "n = 16").replace("trajectories = 30", "trajectories = 4"))
+    out = tmp_path / "out"
+    first = run_sensitivity(spec, out=out, workers=1, evaluator=ISHIGAMI, progress=io.StringIO())
+    table = out / "results.csv"
+    rows = read_table(table)
+    first_indices = (out / "indices.csv").read_text()
+    lines = table.read_text().splitlines(keepends=True)
+    table.write_text("".join(lines[:-7]) + lines[-7][:20])        # 7 rows lost, one of them half-written
+    kept = {r["scenario_hash"] for r in rows[:-7]}
+    missing = {r["scenario_hash"] for r in rows[-7:]} - kept
+    assert first.runs == 16 * 6 + 4 * 5 and missing
+    again = run_sensitivity(spec, out=out, workers=1, evaluator=ISHIGAMI, resume=True, progress=io.StringIO())
+    assert again.executed == len(missing)
+    assert again.reused == sum(1 for r in rows if r["scenario_hash"] in kept)
+    assert [r["j_max"] for r in read_table(table)] == [r["j_max"] for r in rows]
+    assert (out / "indices.csv").read_text() == first_indices       # the same indices as before
+
+
+def test_smoke_on_the_twin_two_runs_per_factor(tmp_path):
+    spec = write(tmp_path, f"""
+        base = {BASE}
+        [fixed]
+        "engine.model" = "mean"
+        "simulation.end_time_s" = 1.0
+        [morris]
+        trajectories = 2
+        [sobol]
+        n = 2
+        bootstrap = 20
+        [factors]
+        "engine.coolant_temp_C" = [25, 85]
+        "control.compensation" = {{ values = [false, true] }}
+        """)
+    out = tmp_path / "out"
+    summary = run_sensitivity(spec, out=out, workers=1, progress=io.StringIO())
+    assert summary.runs == 2 * 3 + 2 * 4 and summary.errors == 0
+    for f in ("sample.csv", "results.csv", "indices.csv", "report.md", "report.html"):
+        assert (out / f).stat().st_size > 0, f
+    for m in ("morris", "sobol"):
+        for o in ("j_max", "t_start"):
+            assert (out / "figures" / f"{m}_{o}.png").stat().st_size > 0
+    assert len(indices(out)) == 2 * 2 * 2
+
+
+@pytest.mark.parametrize("edit, field", [
+    ('"engine.ivc_deg" = [150, 50]', "factors.engine.ivc_deg.range"),
+    ('"engine.ivc_deg" = { values = [] }', "factors.engine.ivc_deg.values"),
+    ('"engine.ivc_deg" = { range = [50, 150], step = 5 }', "factors.engine.ivc_deg: unknown field 'step'"),
+    ('"engine.no_such_key" = [0, 1]', "factors.engine.no_such_key"),
+    ('"engine.ivc_deg" = [50, 900]', "factors.engine.ivc_deg"),
+])
+def test_a_malformed_factor_names_the_field(tmp_path, edit, field):
+    spec = write(tmp_path, f"""
+        base = {BASE}
+        [factors]
+        "engine.coolant_temp_C" = [25, 85]
+        {edit}
+        """)
+    with pytest.raises(ScenarioError, match="^" + str(spec).replace(".", r"\.") + ": " + field.replace(".", r"\.")
+                       .replace("[", r"\[").replace("(", r"\(")):
+        load_spec(spec)
+
+
+def test_a_malformed_spec_is_one_line_exit_2(tmp_path, capsys):
+    spec = write(tmp_path, f"""
+        base = {BASE}
+        methods = ["morris"]
+        [sobol]
+        n = 48
+        [factors]
+        "engine.coolant_temp_C" = [25, 85]
+        "engine.ivc_deg" = [50, 150]
+        """)
+    assert main(["sensitivity", str(spec), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "sobol.n: expected a power of 2" in err
+    assert not (tmp_path / "o").exists()
+    for bad, field in (("smaple = 3", "unknown key 'smaple'"), ('[morris]\ntrajectories = 0', "morris.trajectories")):
+        p = write(tmp_path, f"base = {BASE}\n{bad}\n[factors]\n\"engine.ivc_deg\" = [50, 150]\n"
+                            "\"engine.coolant_temp_C\" = [25, 85]\n", "bad.toml")
+        assert main(["sensitivity", str(p)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and field in err, err

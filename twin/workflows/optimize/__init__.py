@@ -1,0 +1,1 @@
+"""hevtwin optimize: the start settings by a multi-objective search (Optuna)."""

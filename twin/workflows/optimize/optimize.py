@@ -1,0 +1,378 @@
+"""The start settings by search: worst case over condition points, constrained or as a Pareto front (Optuna).
+
+A spec file (TOML)::
+
+    title = "Start settings, worst case over A–I"
+    base = "../baseline.toml"                  # relative to the spec
+    points = ["A", "B", "C", "D", "E", "F", "G", "H", "I"]
+    mode = "pareto"                            # or "constrained"
+    t_start_max = 1.0                          # s: bound on the worst-case t_start: a constraint of the
+                                               # search (constrained), or which front point is the optimum (pareto)
+    trials = 192                               # trials in the search (all workers together)
+    batch = 16                                 # trials proposed and run together (NSGA-II population)
+    sampler = "nsga2"                          # "nsga2" (pareto default), "tpe" (constrained default), "random"
+    seed = 1
+    [fixed]                                    # every run (optional)
+    [variables]                                # the decision variables (factors, study/factors.py)
+    "control.scurve_a" = { range = [5, 300], log = true }
+    "control.compensation" = { values = [false, true] }
+    [uncertain]                                # optional: robust mode (worst case also over the draws)
+    "engine.initial_crank_angle_deg" = { offset = [-15, 15] }   # scatter around the setting
+    "battery.temperature_C" = [-10, 55]                          # an absolute value
+    [robust]
+    draws = 3                                  # Latin-hypercube draws, the same for every trial
+    seed = 1
+    [compare]                                  # settings marked on the Pareto plot and in the per-point table
+    BC = {}
+    "IVCT + ICA" = { "engine.ivc_deg" = 150, "engine.initial_crank_angle_deg" = 160 }
+
+A trial is one setting of the variables, run at every point (× every draw) through the study
+executor (study.execute_runs: pool or Dask, streamed results.csv, failed runs recorded);
+the trial's values are the worst j_max and the worst t_start over those runs. A not-started
+run counts with t_start = end_time_s − t0 (censored: it breaks any bound below the end
+time). A trial with a failed run is a failed trial (Optuna state FAIL, its error in the
+trial table): the search goes on without it.
+
+Optuna keeps the search in an SQLite file (``DIR/optuna.db``, or ``--storage URL``):
+``--resume`` continues it (interrupted trials are proposed again and their finished runs
+reused from results.csv); several processes given the same ``--storage`` share one search
+(each its own ``--out``), and every one stops when the search holds ``trials`` trials.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from twin.errors import HevtwinError
+from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_factors, positive_int, read_spec,
+                                          section, string_list)
+from twin.workflows.study.study import (POINT_KEY, TABLE, Progress, Run, execute_runs, finished_cells, make_run,
+                                       read_table)
+
+from .trials import OPTIMUM, STORAGE, choose_optimum
+
+SPEC_KEYS = ("name", "title", "description", "base", "fixed", "points", "mode", "t_start_max", "trials", "batch",
+             "sampler", "seed", "variables", "uncertain", "robust", "compare")
+MODES = ("constrained", "pareto")
+SAMPLERS = ("nsga2", "tpe", "random")
+ALL_POINTS = ["A", "B", "C", "D", "E", "F", "G", "H", "I"]
+
+
+@dataclass
+class OptimizeSpec:
+    name: str
+    title: str
+    description: str
+    path: Path
+    base: Any                               # Scenario with [fixed] and --set applied
+    fixed: dict[str, Any]
+    points: list[str]
+    mode: str
+    t_start_max: float | None
+    trials: int
+    batch: int
+    sampler: str
+    seed: int
+    variables: list[Factor]
+    uncertain: list[Factor] = field(default_factory=list)
+    draws: int = 0
+    robust_seed: int = 1
+    compare: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def draw_values(self) -> list[dict[str, Any]]:
+        """The uncertain factors' draws (Latin hypercube, fixed seed): offsets or values; [{}] if none."""
+        if not self.uncertain:
+            return [{}]
+        from scipy.stats import qmc
+        u = qmc.LatinHypercube(d=len(self.uncertain), seed=self.robust_seed).random(self.draws)
+        return [{f.key: f.value(x) for f, x in zip(self.uncertain, row)} for row in u]
+
+    @property
+    def runs_per_trial(self) -> int:
+        return len(self.points) * max(1, len(self.draw_values()))
+
+
+def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials: int | None = None,
+              batch: int | None = None) -> OptimizeSpec:
+    """Read and check an optimize spec (one-line ScenarioError naming the field); nothing runs."""
+    path, tree = read_spec(path, SPEC_KEYS, "optimize spec")
+    base, fixed = base_scenario(path, tree, overrides)
+    points = string_list(path, tree, "points", ALL_POINTS)
+    from twin.scenario import ScenarioError, validate_key
+    for p in points:
+        try:
+            validate_key(POINT_KEY, p)
+        except ScenarioError as exc:
+            fail(path, f"points: {exc}")
+    mode = tree.get("mode", "pareto")
+    if mode not in MODES:
+        fail(path, f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    bound = tree.get("t_start_max")
+    if bound is not None and not (isinstance(bound, (int, float)) and not isinstance(bound, bool) and bound > 0):
+        fail(path, f"t_start_max: expected a positive number of seconds, got {bound!r}")
+    if mode == "constrained" and bound is None:
+        fail(path, "t_start_max: the constrained mode needs the bound on the worst-case t_start")
+    sampler = tree.get("sampler", "nsga2" if mode == "pareto" else "tpe")
+    if sampler not in SAMPLERS:
+        fail(path, f"sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
+    variables = parse_factors(path, tree, "variables")
+    uncertain = parse_factors(path, tree, "uncertain", required=False, allow_offset=True)
+    var_keys = {f.key for f in variables}
+    for f in uncertain:
+        if f.offset and f.key not in var_keys and f.key not in base.values:
+            fail(path, f"uncertain.{f.key}: an offset needs the key among the variables or in the base")
+        if not f.offset and f.key in var_keys:
+            fail(path, f"uncertain.{f.key}: a decision variable can only be scattered by an offset")
+    rb = section(path, tree, "robust", ("draws", "seed"))
+    draws = positive_int(path, rb, "robust", "draws", 3 if uncertain else 1)
+    robust_seed = positive_int(path, rb, "robust", "seed", 1, 0)
+    cmp = tree.get("compare", {})
+    if not isinstance(cmp, dict) or not all(isinstance(v, dict) for v in cmp.values()):
+        fail(path, "[compare] must be a table of named settings, e.g. BC = {}")
+    if OPTIMUM in cmp:
+        fail(path, f"compare.{OPTIMUM}: that name is the search's result")
+    from twin.workflows.study.factors import _check
+    for name, ov in cmp.items():
+        for k, v in ov.items():
+            _check(path, f"compare.{name}", k, v)
+    trials = trials if trials is not None else positive_int(path, tree, "top level", "trials", 192)
+    batch = batch if batch is not None else positive_int(path, tree, "top level", "batch", 16)
+    name = str(tree.get("name", path.stem))
+    return OptimizeSpec(name, str(tree.get("title", name)), str(tree.get("description", "")), path, base, fixed,
+                        points, mode, None if bound is None else float(bound), trials, batch, sampler,
+                        positive_int(path, tree, "top level", "seed", 1, 0), variables, uncertain, draws,
+                        robust_seed, {k: dict(v) for k, v in cmp.items()})
+
+
+# --- evaluating settings ------------------------------------------------------------------
+@dataclass
+class Evaluation:
+    """One setting at every point (and draw): per-point worst values and the overall worst case."""
+    settings: dict[str, Any]
+    runs: list[Run]
+    rows: list[dict[str, str]] = field(default_factory=list)
+
+    def per_point(self, end_time_s: float) -> dict[str, tuple[float, float]]:
+        """Point -> (worst j_max, worst t_start) over its draws; nan where a run failed."""
+        out: dict[str, list[tuple[float, float]]] = {}
+        for run, row in zip(self.runs, self.rows):
+            out.setdefault(run.point, []).append(run_values(row, end_time_s))
+        return {p: (max(v[0] for v in vs), max(v[1] for v in vs)) for p, vs in out.items()}
+
+    def worst(self, end_time_s: float) -> tuple[float, float]:
+        pp = self.per_point(end_time_s).values()
+        return max(v[0] for v in pp), max(v[1] for v in pp)
+
+    def error(self) -> str:
+        bad = [f"{run.point}: {row['error']}" for run, row in zip(self.runs, self.rows) if row["status"] == "error"]
+        return "; ".join(bad[:3]) + (f" (+{len(bad) - 3} more)" if len(bad) > 3 else "")
+
+    def worst_point(self, end_time_s: float) -> str:
+        pp = self.per_point(end_time_s)
+        return max(pp, key=lambda p: pp[p][0])
+
+
+def run_values(row: dict[str, str], end_time_s: float) -> tuple[float, float]:
+    """(j_max, t_start) of a results row; t_start censored at end_time_s − t0 when not started."""
+    from twin.workflows.sensitivity.sensitivity import output_value
+    return output_value(row, "j_max", end_time_s)[0], output_value(row, "t_start", end_time_s)[0]
+
+
+def settings_runs(spec: OptimizeSpec, label: str, value: Any, settings: dict[str, Any], start: int) -> list[Run]:
+    runs = []
+    for point in spec.points:
+        for draw in spec.draw_values():
+            varied = dict(settings)
+            for f in spec.uncertain:
+                if f.offset:
+                    varied[f.key] = float(varied.get(f.key, spec.base[f.key])) + draw[f.key]
+                else:
+                    varied[f.key] = draw[f.key]
+            varied[POINT_KEY] = point
+            runs.append(make_run(start + len(runs), label, "settings", value, point, spec.base, varied, spec.fixed))
+    return runs
+
+
+class Evaluator:
+    """Runs settings through the study executor, keeping one results table and a cache by scenario hash."""
+
+    def __init__(self, spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, evaluator: str | None,
+                 progress: TextIO | None, bar: Progress):
+        self.spec, self.table, self.workers, self.scheduler = spec, out / TABLE, workers, scheduler
+        self.evaluator, self.progress, self.bar = evaluator, progress, bar
+        self.runs: list[Run] = []
+        # --resume: every finished row of the table, whichever trial or comparison it belongs to
+        self.done = finished_cells(read_table(self.table)) if resume and self.table.is_file() else {}
+        if resume:
+            print(f"resume: {len(self.done)} finished runs in {self.table}", file=progress or sys.stderr)
+        self.executed = 0
+
+    def evaluate(self, items: list[tuple[str, Any, dict[str, Any]]]) -> list[Evaluation]:
+        """(study label, value, settings) each -> its Evaluation, all run together."""
+        evals = []
+        for label, value, settings in items:
+            runs = settings_runs(self.spec, label, value, settings, len(self.runs))
+            self.runs += runs
+            evals.append(Evaluation(settings, runs))
+        rows, executed, _ = execute_runs(self.runs, self.table, workers=self.workers, scheduler=self.scheduler,
+                                         progress=self.progress, evaluator=self.evaluator, done=self.done,
+                                         bar=self.bar)
+        self.executed += executed
+        for e in evals:
+            e.rows = [rows[r.index] for r in e.runs]
+        return evals
+
+
+# --- the search ---------------------------------------------------------------------------
+def _distribution(f: Factor):
+    import optuna
+    if f.discrete:
+        return optuna.distributions.CategoricalDistribution(list(f.values))
+    return optuna.distributions.FloatDistribution(f.lo, f.hi, log=f.log)
+
+
+def _sqlite_pragmas() -> None:
+    """SQLite in WAL mode with synchronous=NORMAL: a commit is a log append, not an fsync (a
+    trial writes a dozen); still safe for several processes on one disk, and a crash of a
+    process loses nothing (a power cut may lose the last commits)."""
+    import sqlite3
+
+    from sqlalchemy import event
+    from sqlalchemy.engine import Engine
+    if getattr(_sqlite_pragmas, "done", False):
+        return
+
+    @event.listens_for(Engine, "connect")
+    def _on_connect(dbapi_conn, _record):
+        if isinstance(dbapi_conn, sqlite3.Connection):
+            cur = dbapi_conn.cursor()
+            cur.execute("PRAGMA journal_mode=WAL")
+            cur.execute("PRAGMA synchronous=NORMAL")
+            cur.close()
+    _sqlite_pragmas.done = True
+
+
+def make_study(spec: OptimizeSpec, storage: str, fresh: bool):
+    """The Optuna study in ``storage`` (the constrained mode's bound: Trial.set_constraint, see tell)."""
+    import optuna
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    if storage.startswith("sqlite:"):
+        _sqlite_pragmas()
+    if spec.sampler == "nsga2":
+        sampler = optuna.samplers.NSGAIISampler(population_size=spec.batch, seed=spec.seed)
+    elif spec.sampler == "tpe":
+        sampler = optuna.samplers.TPESampler(seed=spec.seed, constant_liar=True,
+                                             n_startup_trials=min(spec.batch * 2, max(spec.trials // 4, 1)))
+    else:
+        sampler = optuna.samplers.RandomSampler(seed=spec.seed)
+    directions = ["minimize"] if spec.mode == "constrained" else ["minimize", "minimize"]
+    if fresh:
+        try:
+            optuna.delete_study(study_name=spec.name, storage=storage)
+        except KeyError:
+            pass
+    return optuna.create_study(storage=storage, study_name=spec.name, directions=directions, sampler=sampler,
+                               load_if_exists=True)
+
+
+def _requeue_interrupted(study) -> int:
+    """Trials left RUNNING by an interrupted process: marked failed and proposed again."""
+    from optuna.trial import TrialState
+    n = 0
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        study._storage.set_trial_user_attr(t._trial_id, "result", {"error": "interrupted (proposed again on --resume)"})
+        study._storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL)
+        study.enqueue_trial(t.params, skip_if_exists=False)
+        n += 1
+    return n
+
+
+def _finished(study) -> int:
+    from optuna.trial import TrialState
+    return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.FAIL)))
+
+
+def tell(study, trial, ev: Evaluation, spec: OptimizeSpec) -> None:
+    """Report a trial's evaluation to Optuna (one user attribute "result": per point, worst point, error)."""
+    from optuna.trial import TrialState
+    end = float(spec.base["simulation.end_time_s"])
+    j, t = ev.worst(end)
+    ok = math.isfinite(j) and math.isfinite(t)
+    trial.set_user_attr("result", {"per_point": {p: list(v) for p, v in ev.per_point(end).items()},
+                                   "worst_point": ev.worst_point(end) if ok else "",
+                                   "error": "" if ok else (ev.error() or "a run gave no j_max or t_start")})
+    if not ok:
+        study.tell(trial, state=TrialState.FAIL)
+        return
+    if spec.mode == "constrained":
+        trial.set_constraint("t_start", t - spec.t_start_max)
+    study.tell(trial, j if spec.mode == "constrained" else [j, t])
+
+
+# --- the command ----------------------------------------------------------------------------
+@dataclass
+class OptimizeSummary:
+    out: Path
+    trials: int
+    new_trials: int
+    executed: int
+    best: dict[str, Any] | None
+    best_values: tuple[float, float] | None
+    wall_s: float
+    report: Path
+
+    def text(self) -> str:
+        best = ("no feasible trial" if self.best is None else
+                f"optimum: worst j_max {self.best_values[0]:.1f} m/s³, worst t_start {self.best_values[1]:.3f} s")
+        return (f"{self.trials} trials ({self.new_trials} now), {self.executed} runs simulated, "
+                f"{self.wall_s:.1f} s wall; {best}\nfolder  {self.out}\nreport  {self.report}")
+
+
+def default_out(spec_path: str | Path) -> Path:
+    return Path("results") / "optimize" / Path(spec_path).stem
+
+
+def run_optimize(path: str | Path, out: str | Path | None = None, workers: int | None = None,
+                 scheduler: str | None = None, resume: bool = False, overrides: dict[str, Any] | None = None,
+                 trials: int | None = None, batch: int | None = None, storage: str | None = None,
+                 evaluator: str | None = None, progress: TextIO | None = None) -> OptimizeSummary:
+    """Search, compare with the [compare] settings, and write the folder."""
+    from .report import write_outputs
+    t_wall = time.perf_counter()
+    if workers is not None and workers < 1:
+        raise HevtwinError(f"--workers must be at least 1, got {workers}")
+    spec = load_spec(path, overrides, trials, batch)
+    out = Path(out) if out is not None else default_out(path)
+    out.mkdir(parents=True, exist_ok=True)
+    shared = storage is not None
+    storage = storage or f"sqlite:///{(out / STORAGE).resolve()}"
+    study = make_study(spec, storage, fresh=not (resume or shared))
+    if resume:
+        n = _requeue_interrupted(study)
+        if n:
+            print(f"resume: {n} interrupted trials proposed again", file=progress or sys.stderr)
+    todo = max(spec.trials - _finished(study), 0)
+    bar = Progress(todo * spec.runs_per_trial + len(spec.compare) * spec.runs_per_trial, progress)
+    ev = Evaluator(spec, out, workers, scheduler, resume, evaluator, progress, bar)
+    new = 0
+    while (left := spec.trials - _finished(study)) > 0:
+        batch_trials = [study.ask({f.key: _distribution(f) for f in spec.variables})
+                        for _ in range(min(spec.batch, left))]
+        evals = ev.evaluate([("trial", t.number, dict(t.params)) for t in batch_trials])
+        for t, e in zip(batch_trials, evals):
+            tell(study, t, e, spec)
+        new += len(batch_trials)
+    best = choose_optimum(study, spec)
+    items = [(name, name, settings) for name, settings in spec.compare.items()]
+    if best is not None:
+        items.append((OPTIMUM, OPTIMUM, dict(best.params)))
+    refs = dict(zip([i[0] for i in items], ev.evaluate(items)))
+    report = write_outputs(out, spec, study, best, refs)
+    end = float(spec.base["simulation.end_time_s"])
+    return OptimizeSummary(out, len(study.trials), new, ev.executed, None if best is None else dict(best.params),
+                           None if best is None else refs[OPTIMUM].worst(end), time.perf_counter() - t_wall,
+                           report)

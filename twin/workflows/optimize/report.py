@@ -1,0 +1,146 @@
+"""The outputs of a search: best.toml, trials.csv, points.csv, the Pareto plot and report.md."""
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from twin.workflows.study.report import Doc  # noqa: E402
+
+from .trials import (BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, TRIALS_TABLE, completed, feasible,  # noqa: E402
+                     pareto_front, result, trial_values, write_trials)
+
+FIG = "pareto.png"
+MARKERS = {"BC": ("s", "black"), "IVCT + ICA": ("D", "tab:purple"), "synthesis": ("*", "tab:red"),
+           OPTIMUM: ("o", "tab:green")}
+
+
+def _f(v: float, spec: str) -> str:
+    return "—" if v is None or not math.isfinite(v) else format(v, spec)
+
+
+def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
+    fig, ax = plt.subplots(figsize=(7.5, 5.2), layout="constrained")
+    done = completed(study)
+    ok = [trial_values(t) for t in done if feasible(t, spec)]
+    bad = [trial_values(t) for t in done if not feasible(t, spec)]
+    if bad:
+        ax.scatter([v[1] for v in bad], [v[0] for v in bad], marker="x", s=14, color="0.7",
+                   label=f"infeasible trials ({len(bad)})")
+    if ok:
+        ax.scatter([v[1] for v in ok], [v[0] for v in ok], s=12, color="tab:blue", alpha=0.5,
+                   label=f"feasible trials ({len(ok)})")
+    front = [trial_values(t) for t in pareto_front(study, spec)]
+    if front:
+        ax.plot([v[1] for v in front], [v[0] for v in front], "-o", color="tab:orange", ms=4,
+                label=f"Pareto front ({len(front)})")
+    for name, e in refs.items():
+        j, t = e.worst(end)
+        m, c = MARKERS.get(name, ("P", "tab:brown"))
+        if math.isfinite(j) and math.isfinite(t):
+            ax.scatter([t], [j], marker=m, s=140 if m == "*" else 70, color=c, edgecolor="white", zorder=5,
+                       label=f"{name}: {j:.0f} m/s³, {t:.3f} s")
+    if spec.t_start_max is not None:
+        ax.axvline(spec.t_start_max, ls="--", color="0.4", lw=0.9, label=f"bound t_start ≤ {spec.t_start_max:g} s")
+    ax.set_xlabel(f"worst-case t_start over {', '.join(spec.points)} [s]")
+    ax.set_ylabel("worst-case j_max [m/s³]")
+    robust = f", × {spec.draws} draws of the uncertain factors" if spec.uncertain else ""
+    ax.set_title(f"{spec.title}{robust}", fontsize=10)
+    ax.legend(fontsize=7.5, loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_best(path: Path, spec, best, values: tuple[float, float]) -> None:
+    sc = spec.base.with_overrides(dict(best.params))
+    head = (f"# Best start settings of `hevtwin optimize {spec.path.name}` (trial {best.number}):\n"
+            f"# worst case over points {', '.join(spec.points)}: j_max {values[0]:.2f} m/s³, "
+            f"t_start {values[1]:.4f} s" + (f" (bound {spec.t_start_max:g} s)" if spec.t_start_max else "") + ".\n"
+            "# Settings: " + ", ".join(f"{k} = {v!r}" for k, v in best.params.items()) + "\n"
+            f"# Runs at point {sc['operating_point.name']}; set operating_point.name for another.\n")
+    path.write_text(head + sc.to_toml(), encoding="utf-8")
+
+
+def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
+    end = float(spec.base["simulation.end_time_s"])
+    write_trials(out / TRIALS_TABLE, study, spec)
+    if best is not None:
+        write_best(out / BEST_SCENARIO, spec, best, refs[OPTIMUM].worst(end))
+    pareto_figure(out / FIG, spec, study, refs, end)
+    names = list(refs)
+    pp = {n: refs[n].per_point(end) for n in names}
+    with (out / COMPARE_TABLE).open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["point", *(f"{n} {q}" for n in names for q in ("j_max", "t_start"))])
+        for p in [*spec.points, "worst"]:
+            vals = [refs[n].worst(end) if p == "worst" else pp[n][p] for n in names]
+            w.writerow([p, *(repr(float(x)) for v in vals for x in v)])
+
+    doc = Doc()
+    doc.h(1, spec.title)
+    if spec.description:
+        doc.p(spec.description)
+    done = completed(study)
+    n_fail = sum(1 for t in study.trials if t.state.name == "FAIL")
+    doc.p(f"Mode `{spec.mode}`, sampler `{spec.sampler}`, {len(study.trials)} trials ({len(done)} complete, "
+          f"{sum(feasible(t, spec) for t in done)} feasible, {n_fail} failed), each at points "
+          f"{', '.join(spec.points)}" + (f" × {spec.draws} draws of " + ", ".join(f"`{f.key}` ({f.describe()})"
+                                                                                  for f in spec.uncertain)
+                                         if spec.uncertain else "")
+          + f"; engine `{spec.base['engine.model']}`. Objective: the worst-case j_max"
+          + (f" subject to worst-case t_start ≤ {spec.t_start_max:g} s" if spec.t_start_max else "")
+          + ("; the Pareto front of worst-case j_max against worst-case t_start." if spec.mode == "pareto" else "."))
+    doc.table(["variable", "range or values", OPTIMUM],
+              [[f"`{f.key}`", f.describe(), "—" if best is None else _val(best.params[f.key])]
+               for f in spec.variables])
+    if best is None:
+        doc.p("No feasible trial: relax t_start_max or widen the variables.")
+    doc.h(2, "Pareto plot")
+    doc.img(FIG, "Pareto front")
+    front = pareto_front(study, spec)
+    if front:
+        doc.table(["trial", "worst j_max", "worst t_start", *[f"`{f.key}`" for f in spec.variables]],
+                  [[str(t.number), _f(trial_values(t)[0], ".1f"), _f(trial_values(t)[1], ".3f"),
+                    *(_val(t.params[f.key]) for f in spec.variables)] for t in front])
+    doc.h(2, "Per point")
+    note = " (worst over the draws)" if spec.uncertain else ""
+    doc.p(f"j_max [m/s³] / t_start [s] at each point{note}; the settings: "
+          + "; ".join(f"**{n}** " + (", ".join(f"`{k}` = {_val(v)}" for k, v in refs[n].settings.items()) or "the base")
+                      for n in names) + ".")
+    body = []
+    for p in [*spec.points, "worst"]:
+        vals = {n: refs[n].worst(end) if p == "worst" else pp[n][p] for n in names}
+        row = [p] + [f"{_f(vals[n][0], '.1f')} / {_f(vals[n][1], '.3f')}" for n in names]
+        if OPTIMUM in vals and "synthesis" in vals:
+            row.append(_verdict(vals[OPTIMUM][0], vals["synthesis"][0]))
+        body.append(row)
+    head = ["point", *names] + (["optimum vs synthesis (j_max)"] if OPTIMUM in names and "synthesis" in names else [])
+    doc.table(head, body)
+    failed = [t for t in study.trials if t.state.name == "FAIL"]
+    if failed:
+        doc.h(2, "Failed trials")
+        doc.table(["trial", "error"], [[str(t.number), result(t).get("error", "")] for t in failed[:30]])
+    path = out / "report.md"
+    path.write_text(doc.markdown(), encoding="utf-8")
+    (out / "report.html").write_text(doc.html(spec.title), encoding="utf-8")
+    return path
+
+
+def _val(v) -> str:
+    if isinstance(v, bool):
+        return "on" if v else "off"
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def _verdict(opt: float, ref: float) -> str:
+    if not (math.isfinite(opt) and math.isfinite(ref)):
+        return "—"
+    d = (opt - ref) / ref
+    word = "equal" if abs(d) < 0.01 else "better" if d < 0 else "worse"
+    return f"{word} ({100 * d:+.0f} %)"

@@ -1,0 +1,1 @@
+"""hevtwin sensitivity: Morris screening and Sobol\x27 indices of the start indexes (SALib)."""

@@ -1,0 +1,205 @@
+"""Figures and the report of a sensitivity run: Morris μ*–σ planes, Sobol' S1/ST bars, words.
+
+Which factors dominate: the top of the ranking (μ*, or S_T); negligible: S_T below 0.01 (or
+μ* below 2 % of the largest). Which interact: Sobol' S_T − S1 above 0.05 (and above its
+CI, the S_T one); Morris σ/μ* > 1 (the effect changes with where the others are: nonlinear or
+interacting; Morris cannot tell which).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from twin.workflows.study.report import Doc, factor_label  # noqa: E402
+
+FIG_DIR = "figures"
+INTERACTION = 0.05        # S_T - S1 above this counts as an interaction
+NEGLIGIBLE_ST = 0.01
+
+
+def _short(key: str) -> str:
+    """The key without its section where that stays unambiguous among the usual keys."""
+    section, _, name = key.partition(".")
+    return key if section in ("battery", "motors", "operating_point") else name
+
+
+def morris_figure(o, unit: str, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(7.0, 5.2), layout="constrained")
+    ks = list(o.indices)
+    mu = np.array([o.indices[k]["mu_star"] for k in ks])
+    conf = np.array([o.indices[k]["mu_star_conf"] for k in ks])
+    sig = np.array([o.indices[k]["sigma"] for k in ks])
+    ax.errorbar(mu, sig, xerr=conf, fmt="o", color="tab:blue", ecolor="0.7", capsize=2)
+    top = max(np.nanmax(mu + conf), np.nanmax(sig), 1e-12) * 1.08
+    ax.plot([0, top], [0, top], "--", color="0.6", lw=0.8, label="σ = μ* (nonlinear / interacting above)")
+    small = []
+    for k, x, y in zip(ks, mu, sig):
+        if max(x, y) >= 0.03 * top:
+            ax.annotate(_short(k), (x, y), textcoords="offset points", xytext=(4, 3), fontsize=7)
+        else:
+            small.append(_short(k))
+    if small:
+        ax.text(0.98, 0.98, "near 0: " + ", ".join(small), transform=ax.transAxes, ha="right", va="top",
+                fontsize=6.5, color="0.35", wrap=True)
+    ax.set_xlim(0, top)
+    ax.set_ylim(0, top)
+    ax.set_xlabel(f"μ* of {o.output} {unit}")
+    ax.set_ylabel(f"σ of {o.output} {unit}")
+    ax.set_title(f"Morris elementary effects: {o.output} ({o.groups_used} trajectories)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def sobol_figure(o, path: Path) -> None:
+    ks = o.ranking()[::-1]                     # largest S_T on top
+    fig, ax = plt.subplots(figsize=(7.0, 0.32 * len(ks) + 1.4), layout="constrained")
+    y = np.arange(len(ks))
+    for off, col, name, color in ((0.2, "S1", "S1 (first order)", "tab:blue"), (-0.2, "ST", "S_T (total)", "tab:orange")):
+        v = np.array([o.indices[k][col] for k in ks])
+        c = np.array([o.indices[k][col + "_conf"] for k in ks])
+        ax.barh(y + off, v, height=0.38, xerr=c, color=color, ecolor="0.3", capsize=2, label=name)
+    ax.set_yticks(y, [_short(k) for k in ks], fontsize=8)
+    ax.set_xlim(-0.25, 1.15)                    # indices live in [0, 1]; a wider CI is cut at the frame
+    ax.axvline(0, color="0.3", lw=0.6)
+    ax.set_xlabel(f"Sobol' index of {o.output} (bars: {len(ks)} factors, whiskers: bootstrap CI)")
+    ax.set_title(f"Sobol' indices: {o.output} (N = {o.groups_used})")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(axis="x", alpha=0.3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _unit(output: str) -> str:
+    return {"j_max": "[m/s³]", "t_start": "[s]", "j_rms": "[m/s³]"}.get(output, "")
+
+
+def _names(ks: list[str]) -> str:
+    return ", ".join(f"`{k}`" for k in ks) if ks else "none"
+
+
+def _stability(o) -> str:
+    """How the ranking at half the sample compares with the full one (Spearman ρ over the factors
+    that matter, i.e. with an index of at least 5 % of the largest: ties at zero would flatter ρ)."""
+    if not o.half:
+        return "Half-size ranking: not enough runs."
+    from scipy.stats import spearmanr
+    full, half = o.ranking(), o.ranking(half=True)
+    top = max(o.indices[full[0]][o.measure], 1e-300)
+    keys = [k for k in full if o.indices[k][o.measure] >= 0.05 * top]
+    keys = keys if len(keys) >= 3 else full[:3]
+    a = [full.index(k) for k in keys]
+    b = [half.index(k) for k in keys]
+    rho = float(spearmanr(a, b).statistic) if len(set(b)) > 1 else float("nan")
+    shared = len(set(full[:3]) & set(half[:3]))
+    moved = max(abs(full.index(k) - half.index(k)) for k in keys)
+    if shared == 3 and rho >= 0.8:
+        verdict = "stable"
+    elif shared >= 2:
+        verdict = "the leaders are fairly stable, the order below them is not"
+    else:
+        verdict = "not stable: take a larger sample"
+    size = f"{o.groups_total // 2} {'trajectories' if o.method == 'morris' else 'base samples'}"
+    rho_text = "—" if rho != rho else f"{rho:.2f}"
+    return (f"Ranking stability (the first half of the design, {size}): {shared} of the top three shared"
+            + ("" if shared == 3 else f" (at half size: {_names(half[:3])})")
+            + f", Spearman ρ = {rho_text} over the {len(keys)} factors that matter, which move by at most "
+            f"{moved} places: {verdict}.")
+
+
+def morris_words(o) -> str:
+    rank = o.ranking()
+    ix = o.indices
+    top = max(ix[rank[0]]["mu_star"], 1e-300)
+    dom = [k for k in rank[:3]]
+    neg = [k for k in rank if ix[k]["mu_star"] < 0.02 * top]
+    nonlin = [k for k in rank if ix[k]["mu_star"] >= 0.1 * top and ix[k]["sigma"] > ix[k]["mu_star"]]
+    return (f"**{o.output}, Morris.** The largest elementary effects: "
+            + ", ".join(f"`{k}` (μ* = {ix[k]['mu_star']:.3g} ± {ix[k]['mu_star_conf']:.2g})" for k in dom)
+            + f". Negligible (μ* < 2 % of the largest): {_names(neg)}. "
+            f"Nonlinear or interacting (σ > μ*, among those with μ* ≥ 10 % of the largest): {_names(nonlin)}.")
+
+
+def sobol_words(o) -> str:
+    rank = o.ranking()
+    ix = o.indices
+    dom = [k for k in rank if ix[k]["ST"] >= 0.1] or rank[:1]
+    neg = [k for k in rank if ix[k]["ST"] + ix[k]["ST_conf"] < NEGLIGIBLE_ST]
+    inter = sorted((k for k in rank if ix[k]["ST"] - ix[k]["S1"] > max(INTERACTION, ix[k]["ST_conf"])),
+                   key=lambda k: ix[k]["S1"] - ix[k]["ST"])
+    s1sum = sum(max(ix[k]["S1"], 0.0) for k in rank)
+    return (f"**{o.output}, Sobol'.** Dominant (S_T ≥ 0.1): "
+            + ", ".join(f"`{k}` (S_T = {ix[k]['ST']:.2f} ± {ix[k]['ST_conf']:.2f}, S1 = {ix[k]['S1']:.2f})"
+                        for k in dom)
+            + f". Interacting (S_T − S1 > {INTERACTION} and above the CI): "
+            + (", ".join(f"`{k}` ({ix[k]['ST'] - ix[k]['S1']:.2f})" for k in inter) if inter else "none")
+            + f". Negligible (S_T + CI < {NEGLIGIBLE_ST}): {_names(neg)}. "
+            f"Σ S1 = {s1sum:.2f}: " + ("above 1, so the estimates are noisy at this sample size" if s1sum > 1.2 else
+                                       "the effects mostly add up" if s1sum >= 0.8 else
+                                       "a large share of the variance comes from interactions") + ".")
+
+
+def write_report(out: Path, spec, outcomes: list, rows: list[dict]) -> Path:
+    figs = out / FIG_DIR
+    figs.mkdir(exist_ok=True)
+    doc = Doc()
+    doc.h(1, spec.title)
+    if spec.description:
+        doc.p(spec.description)
+    status = [r["status"] for r in rows]
+    sizes = ", ".join(f"{m}: {n} runs" for m, n in spec.runs_per_method().items())
+    doc.p(f"{len(spec.factors)} factors, spec `{spec.path.name}`, {spec.base['engine.model']} engine; "
+          f"{sizes}; {status.count('ok')} ok, {status.count('not_started')} not started, "
+          f"{status.count('error')} failed.")
+    doc.p("Not-started runs enter t_start censored at end_time_s − t0 (a lower bound); a failed run drops its "
+          "Morris trajectory or Sobol' block for that output (counts per output below).")
+    doc.table(["factor", "range or values"], [[f"`{f.key}`", f.describe()] for f in spec.factors])
+    doc.h(2, "Summary")
+    for o in outcomes:
+        if not o.indices:
+            doc.p(f"**{o.output}, {o.method}:** not enough finished runs for indices.")
+            continue
+        doc.p((morris_words(o) if o.method == "morris" else sobol_words(o)) + " " + _stability(o))
+    for o in outcomes:
+        if not o.indices:
+            continue
+        name = f"{o.method}_{o.output}.png"
+        if o.method == "morris":
+            morris_figure(o, _unit(o.output), figs / name)
+        else:
+            sobol_figure(o, figs / name)
+        doc.h(2, f"{o.output}: {'Morris μ*, σ' if o.method == 'morris' else 'Sobol S1, S_T'}")
+        doc.p(f"{o.groups_used} of {o.groups_total} {'trajectories' if o.method == 'morris' else 'base samples'} "
+              f"used ({o.failed_runs} runs without a value); {o.censored} censored t_start values.")
+        doc.img(f"{FIG_DIR}/{name}", f"{o.method} {o.output}")
+        half = o.ranking(half=True)
+        if o.method == "morris":
+            head = ["rank", "factor", "μ*", "± CI", "σ", "μ", "rank at N/2"]
+            body = [[str(i + 1), f"`{k}`", f"{o.indices[k]['mu_star']:.3g}", f"{o.indices[k]['mu_star_conf']:.2g}",
+                     f"{o.indices[k]['sigma']:.3g}", f"{o.indices[k]['mu']:.3g}",
+                     str(half.index(k) + 1) if half else "—"] for i, k in enumerate(o.ranking())]
+        else:
+            head = ["rank", "factor", "S1", "± CI", "S_T", "± CI", "S_T − S1", "rank at N/2"]
+            body = [[str(i + 1), f"`{k}`", f"{o.indices[k]['S1']:.3f}", f"{o.indices[k]['S1_conf']:.3f}",
+                     f"{o.indices[k]['ST']:.3f}", f"{o.indices[k]['ST_conf']:.3f}",
+                     f"{o.indices[k]['ST'] - o.indices[k]['S1']:.3f}", str(half.index(k) + 1) if half else "—"]
+                    for i, k in enumerate(o.ranking())]
+        doc.table(head, body)
+    failed = [r for r in rows if r["status"] == "error"]
+    if failed:
+        doc.h(2, "Failed runs")
+        doc.table(["run", "method", "sample", "error"],
+                  [[r["run"], r["study"], r["value"], r["error"]] for r in failed[:50]])
+    path = out / "report.md"
+    path.write_text(doc.markdown(), encoding="utf-8")
+    (out / "report.html").write_text(doc.html(spec.title), encoding="utf-8")
+    return path
+
+
+__all__ = ["write_report", "factor_label"]
