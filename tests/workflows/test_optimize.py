@@ -91,6 +91,23 @@ def test_pareto_mode_front_and_resume(tmp_path):
     assert first.executed >= 12 * 2
 
 
+def test_resume_proposes_an_interrupted_trial_again(tmp_path):
+    import optuna
+    spec = write(tmp_path, SPEC.replace("trials = 60", "trials = 4").replace("batch = 8", "batch = 4"))
+    out = tmp_path / "out"
+    run_optimize(spec, out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    study = optuna.load_study(study_name="spec", storage=f"sqlite:///{out / 'optuna.db'}")
+    lost = study.ask({"control.scurve_a": optuna.distributions.FloatDistribution(5, 300),
+                      "engine.ivc_deg": optuna.distributions.FloatDistribution(50, 150),
+                      "control.compensation": optuna.distributions.CategoricalDistribution([False, True])})
+    # (a process killed here leaves the trial RUNNING)
+    again = run_optimize(spec, out=out, workers=1, evaluator=BOWL, resume=True, trials=5, progress=io.StringIO())
+    rows = trials(out)
+    assert [r["state"] for r in rows] == ["COMPLETE"] * 4 + ["FAIL", "COMPLETE"]
+    assert "interrupted" in rows[4]["error"] and again.new_trials == 1
+    assert json.loads(rows[5]["control.scurve_a"]) == lost.params["control.scurve_a"]
+
+
 def test_smoke_on_the_twin(tmp_path):
     spec = write(tmp_path, f"""
         base = {BASE}

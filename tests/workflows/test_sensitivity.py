@@ -171,7 +171,7 @@ def test_a_malformed_spec_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "sobol.n: expected a power of 2" in err
     assert not (tmp_path / "o").exists()
-    for bad, field in (("smaple = 3", "unknown key 'smaple'"), ('[morris]\ntrajectories = 0', "morris.trajectories")):
+    for bad, field in (("smaple = 3", "unknown spec key 'smaple'"), ('[morris]\ntrajectories = 0', "morris.trajectories")):
         p = write(tmp_path, f"base = {BASE}\n{bad}\n[factors]\n\"engine.ivc_deg\" = [50, 150]\n"
                             "\"engine.coolant_temp_C\" = [25, 85]\n", "bad.toml")
         assert main(["sensitivity", str(p)]) == 2

@@ -2,25 +2,20 @@
 [--trials N] [--batch N] [--storage URL] [--evaluator module:function]``."""
 from __future__ import annotations
 
-from twin.workflows.study.cli import add_executor_options, overrides_of
+from twin.workflows.study.cli import add_spec_command
 
 
-def cmd_optimize(args) -> int:
+def run(args, **kw):
     from twin.workflows.optimize.optimize import run_optimize
-    summary = run_optimize(args.spec, out=args.out, workers=args.workers, scheduler=args.scheduler,
-                           resume=args.resume, overrides=overrides_of(args), trials=args.trials, batch=args.batch,
-                           storage=args.storage, evaluator=args.evaluator)
-    print(summary.text())
-    return 0
+    return run_optimize(args.spec, trials=args.trials, batch=args.batch, storage=args.storage, **kw)
 
 
 def add_subcommand(sub) -> None:
-    p = sub.add_parser("optimize", help="search the start settings: worst-case j_max over A-I, t_start bound, Pareto")
-    p.add_argument("spec", help="optimize spec TOML (scenarios/optimize/*.toml)")
-    add_executor_options(p, "results/optimize/<spec name>", "the searched settings still win", evaluator=True)
+    p = add_spec_command(sub, "optimize", "search the start settings: worst-case j_max over A-I, t_start bound, Pareto",
+                         "optimize spec TOML (scenarios/optimize/*.toml)", "the searched settings still win", run,
+                         resume="; continue the search in DIR/optuna.db (interrupted trials are proposed again)")
     p.add_argument("--trials", type=int, metavar="N", help="trials in the search (overrides the spec)")
     p.add_argument("--batch", type=int, metavar="N", help="trials run together (overrides the spec)")
     p.add_argument("--storage", metavar="URL",
                    help="Optuna storage shared by several workers (e.g. sqlite:///path/optuna.db); "
                         "default DIR/optuna.db, restarted unless --resume")
-    p.set_defaults(func=cmd_optimize)

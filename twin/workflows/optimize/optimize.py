@@ -18,7 +18,7 @@ A spec file (TOML)::
     "control.compensation" = { values = [false, true] }
     [uncertain]                                # optional: robust mode (worst case also over the draws)
     "engine.initial_crank_angle_deg" = { offset = [-15, 15] }   # scatter around the setting
-    "battery.temperature_C" = [-10, 55]                          # an absolute value
+    "battery.temperature_C" = [0, 45]                            # an absolute value
     [robust]
     draws = 3                                  # Latin-hypercube draws, the same for every trial
     seed = 1
@@ -53,7 +53,7 @@ from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_fac
 from twin.workflows.study.study import (POINT_KEY, TABLE, Progress, Run, execute_runs, finished_cells, make_run,
                                        read_table)
 
-from .trials import OPTIMUM, STORAGE, choose_optimum
+from .trials import OPTIMUM, STORAGE, choose_optimum, result
 
 SPEC_KEYS = ("name", "title", "description", "base", "fixed", "points", "mode", "t_start_max", "trials", "batch",
              "sampler", "seed", "variables", "uncertain", "robust", "compare")
@@ -284,7 +284,8 @@ def _requeue_interrupted(study) -> int:
     from optuna.trial import TrialState
     n = 0
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        study._storage.set_trial_user_attr(t._trial_id, "result", {"error": "interrupted (proposed again on --resume)"})
+        study._storage.set_trial_user_attr(t._trial_id, "result", {"error": "interrupted (proposed again on --resume)",
+                                                                   "interrupted": True})
         study._storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL)
         study.enqueue_trial(t.params, skip_if_exists=False)
         n += 1
@@ -292,8 +293,11 @@ def _requeue_interrupted(study) -> int:
 
 
 def _finished(study) -> int:
+    """Trials that count towards the spec's number: complete or failed (not the interrupted ones,
+    which are proposed again)."""
     from optuna.trial import TrialState
-    return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.FAIL)))
+    return sum(1 for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.FAIL))
+               if not result(t).get("interrupted"))
 
 
 def tell(study, trial, ev: Evaluation, spec: OptimizeSpec) -> None:

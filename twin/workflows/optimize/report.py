@@ -51,7 +51,7 @@ def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
     ax.set_ylabel("worst-case j_max [m/s³]")
     robust = f", × {spec.draws} draws of the uncertain factors" if spec.uncertain else ""
     ax.set_title(f"{spec.title}{robust}", fontsize=10)
-    ax.legend(fontsize=7.5, loc="upper right")
+    ax.legend(fontsize=7.5, loc="best")
     ax.grid(alpha=0.3)
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,8 +1,8 @@
 """Figures and the report of a sensitivity run: Morris μ*–σ planes, Sobol' S1/ST bars, words.
 
-Which factors dominate: the top of the ranking (μ*, or S_T); negligible: S_T below 0.01 (or
-μ* below 2 % of the largest). Which interact: Sobol' S_T − S1 above 0.05 (and above its
-CI, the S_T one); Morris σ/μ* > 1 (the effect changes with where the others are: nonlinear or
+Which factors dominate: the top of the ranking (μ*, or S_T ≥ 0.1); negligible: S_T + CI below
+0.01 (or μ* below 2 % of the largest). Which interact: Sobol' S_T − S1 above 0.05 and above the
+S_T CI, with S_T ≥ 0.05; Morris σ/μ* > 1 (the effect changes with where the others are: nonlinear or
 interacting; Morris cannot tell which).
 """
 from __future__ import annotations
@@ -43,15 +43,15 @@ def morris_figure(o, unit: str, path: Path) -> None:
             ax.annotate(_short(k), (x, y), textcoords="offset points", xytext=(4, 3), fontsize=7)
         else:
             small.append(_short(k))
-    if small:
-        ax.text(0.98, 0.98, "near 0: " + ", ".join(small), transform=ax.transAxes, ha="right", va="top",
-                fontsize=6.5, color="0.35", wrap=True)
+    if small:                                   # unlabelled points: named in the legend
+        import textwrap
+        ax.plot([], [], " ", label=textwrap.fill("near 0: " + ", ".join(small), 70))
     ax.set_xlim(0, top)
     ax.set_ylim(0, top)
     ax.set_xlabel(f"μ* of {o.output} {unit}")
     ax.set_ylabel(f"σ of {o.output} {unit}")
     ax.set_title(f"Morris elementary effects: {o.output} ({o.groups_used} trajectories)")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="upper left", fontsize=7)
     ax.grid(alpha=0.3)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -131,7 +131,8 @@ def sobol_words(o) -> str:
     ix = o.indices
     dom = [k for k in rank if ix[k]["ST"] >= 0.1] or rank[:1]
     neg = [k for k in rank if ix[k]["ST"] + ix[k]["ST_conf"] < NEGLIGIBLE_ST]
-    inter = sorted((k for k in rank if ix[k]["ST"] - ix[k]["S1"] > max(INTERACTION, ix[k]["ST_conf"])),
+    inter = sorted((k for k in rank if ix[k]["ST"] - ix[k]["S1"] > max(INTERACTION, ix[k]["ST_conf"])
+                    and ix[k]["ST"] >= INTERACTION),
                    key=lambda k: ix[k]["S1"] - ix[k]["ST"])
     s1sum = sum(max(ix[k]["S1"], 0.0) for k in rank)
     return (f"**{o.output}, Sobol'.** Dominant (S_T ≥ 0.1): "

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -66,20 +65,10 @@ def fail(path: Path, msg: str):
 
 def read_spec(path: str | Path, known: tuple[str, ...], what: str) -> tuple[Path, dict]:
     """The spec file's TOML tree; an unknown top-level key is an error naming it."""
+    from twin.workflows.study.study import check_top_keys, read_toml
     path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"{what} file not found: {path}")
-    try:
-        with path.open("rb") as fh:
-            tree = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        fail(path, f"not valid TOML ({' '.join(str(exc).split())})")
-    unknown = [k for k in tree if k not in known]
-    if unknown:
-        fail(path, f"unknown key '{unknown[0]}' (known: {', '.join(known)})")
-    for k in ("name", "title", "description", "base"):
-        if k in tree and not isinstance(tree[k], str):
-            fail(path, f"'{k}' must be a string")
+    tree = read_toml(path, what)
+    check_top_keys(path, tree, known, "spec")
     return path, tree
 
 

@@ -104,14 +104,25 @@ def _fail(path: Path, msg: str):
     raise ScenarioError(f"{path}: {msg}")
 
 
-def _read_toml(path: Path) -> dict:
+def read_toml(path: Path, what: str = "study") -> dict:
+    """A spec file's TOML tree (a missing file or bad TOML: one-line ScenarioError)."""
     if not path.is_file():
-        raise ScenarioError(f"study file not found: {path}")
+        raise ScenarioError(f"{what} file not found: {path}")
     try:
         with path.open("rb") as fh:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
-        _fail(path, f"not valid TOML ({exc})")
+        _fail(path, f"not valid TOML ({' '.join(str(exc).split())})")
+
+
+def check_top_keys(path: Path, tree: dict, known: tuple[str, ...], what: str = "study") -> None:
+    """No unknown top-level key; name, title, description and base are strings."""
+    unknown = [k for k in tree if k not in known]
+    if unknown:
+        _fail(path, f"unknown {what} key '{unknown[0]}' (known: {', '.join(known)})")
+    for k in ("name", "title", "description", "base"):
+        if k in tree and not isinstance(tree[k], str):
+            _fail(path, f"'{k}' must be a string")
 
 
 def _check_key(path: Path, where: str, key: str, value: Any) -> None:
@@ -138,7 +149,7 @@ def _is_scalar(v: Any) -> bool:
 def load_study(path: str | Path, overrides: dict[str, Any] | None = None) -> Study:
     """Read and validate a study file (and its includes); nothing runs."""
     path = Path(path)
-    tree = _read_toml(path)
+    tree = read_toml(path)
     specs = _load(path, tree, dict(overrides or {}), stack=())
     names = [s.name for s in specs]
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -151,12 +162,7 @@ def _load(path: Path, tree: dict, outer: dict[str, Any], stack: tuple) -> list[S
     resolved = path.resolve()
     if resolved in stack:
         _fail(path, "includes itself (include cycle)")
-    unknown = [k for k in tree if k not in STUDY_KEYS]
-    if unknown:
-        _fail(path, f"unknown study key '{unknown[0]}' (known: {', '.join(STUDY_KEYS)})")
-    for k in ("name", "title", "description", "base"):
-        if k in tree and not isinstance(tree[k], str):
-            _fail(path, f"'{k}' must be a string")
+    check_top_keys(path, tree, STUDY_KEYS)
     fixed = _table(path, tree, "fixed")
     for key, value in fixed.items():
         _check_key(path, "fixed", key, value)
@@ -174,7 +180,7 @@ def _load(path: Path, tree: dict, outer: dict[str, Any], stack: tuple) -> list[S
             sub = path.parent / rel
             if not sub.is_file():
                 _fail(path, f"included study file not found: {sub}")
-            specs += _load(sub, _read_toml(sub), merged, stack + (resolved,))
+            specs += _load(sub, read_toml(sub), merged, stack + (resolved,))
         return specs
 
     # a study file proper
