@@ -108,6 +108,31 @@ def test_resume_proposes_an_interrupted_trial_again(tmp_path):
     assert json.loads(rows[5]["control.scurve_a"]) == lost.params["control.scurve_a"]
 
 
+def test_robust_mode_takes_the_worst_case_over_the_draws(tmp_path):
+    from twin.workflows.study.standins import bowl
+    spec_path = write(tmp_path, SPEC.replace("trials = 60", "trials = 8").replace("[compare]", """[uncertain]
+        "engine.ivc_deg" = { offset = [-10, 10] }
+        "control.scurve_a" = { offset = [-5, 5] }
+        [robust]
+        draws = 3
+        [compare]"""))
+    out = tmp_path / "out"
+    s = run_optimize(spec_path, out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    spec = load_spec(spec_path)
+    draws = spec.draw_values()
+    assert len(draws) == 3 and spec.runs_per_trial == 2 * 3
+    rows = read_table(out / "results.csv")
+    assert len(rows) == (8 + 2 + 1) * 2 * 3          # trials, BC and synthesis, the optimum: points x draws
+    t0 = trials(out)[0]
+    a, ivc = json.loads(t0["control.scurve_a"]), json.loads(t0["engine.ivc_deg"])
+    comp = json.loads(t0["control.compensation"])
+    expect = max(bowl({"control": {"scurve_a": a + d["control.scurve_a"], "compensation": comp},
+                       "engine": {"ivc_deg": ivc + d["engine.ivc_deg"]},
+                       "operating_point": {"name": "A"}})["j_max"] for d in draws)
+    assert float(t0["j_max_worst"]) == pytest.approx(expect)
+    assert "× 3 draws" in (out / "report.md").read_text() and s.best is not None
+
+
 def test_smoke_on_the_twin(tmp_path):
     spec = write(tmp_path, f"""
         base = {BASE}

@@ -177,3 +177,18 @@ def test_a_malformed_spec_is_one_line_exit_2(tmp_path, capsys):
         assert main(["sensitivity", str(p)]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and field in err, err
+
+
+def test_the_pool_and_dask_give_the_serial_indices(tmp_path):
+    """The stand-in travels to pool and Dask workers by name; the indices do not depend on the backend."""
+    spec = write(tmp_path, STANDIN.replace("n = 256", "n = 8").replace("trajectories = 30", "trajectories = 4"))
+    serial = run_sensitivity(spec, out=tmp_path / "s", workers=1, evaluator=ISHIGAMI, progress=io.StringIO())
+    pool = run_sensitivity(spec, out=tmp_path / "p", workers=2, evaluator=ISHIGAMI, progress=io.StringIO())
+    assert pool.executed == serial.executed and pool.errors == 0
+    assert (tmp_path / "p" / "indices.csv").read_text() == (tmp_path / "s" / "indices.csv").read_text()
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        run_sensitivity(spec, out=tmp_path / "d", scheduler=cluster.scheduler_address, evaluator=ISHIGAMI,
+                        progress=io.StringIO())
+    assert (tmp_path / "d" / "indices.csv").read_text() == (tmp_path / "s" / "indices.csv").read_text()
