@@ -319,6 +319,12 @@ def dumps_toml(tree: dict, prefix: str = "") -> str:
     return out
 
 
+def boundary_speed_km_h(listed_km_h: float, ref_km_h: float, scale: float, spread: float) -> float:
+    """Vehicle speed [km/h] of a condition point: the reference point's listed speed times ``scale``,
+    the others spaced about it by (v/v_ref)^spread in ratio (1 = as listed, < 1 = closer together)."""
+    return ref_km_h * scale * (listed_km_h / ref_km_h) ** spread
+
+
 def boundary_torque_Nm(speed_km_h: float, listed_Nm: float, ref_speed_km_h: float, scale: float,
                        tilt: float) -> float:
     """Ring demand torque [N·m] of a condition point on the EV/hybrid boundary: the listed torque
@@ -333,10 +339,12 @@ def condition_point(sc: Scenario) -> tuple[float, float]:
     p = pts[sc["operating_point.name"]]
     v_kmh = sc["operating_point.speed_km_h"]
     d = sc["operating_point.ring_torque_Nm"]
-    v_kmh = p["speed_km_h"] * pts["speed_scale"] if v_kmh is None else v_kmh
+    v_ref = pts[pts["reference_point"]]["speed_km_h"]
+    if v_kmh is None:
+        v_kmh = boundary_speed_km_h(p["speed_km_h"], v_ref, pts["speed_scale"], pts["speed_spread"])
     if d is None:
-        d = boundary_torque_Nm(p["speed_km_h"], p["ring_torque_Nm"], pts[pts["reference_point"]]["speed_km_h"],
-                               pts["ring_torque_scale"], pts["boundary_tilt"])
+        d = boundary_torque_Nm(p["speed_km_h"], p["ring_torque_Nm"], v_ref, pts["ring_torque_scale"],
+                               pts["boundary_tilt"])
     w_ring = sc["operating_point.ring_speed_rad_s"]
     if w_ring is not None:
         if sc["operating_point.speed_km_h"] is not None:

@@ -76,3 +76,25 @@ def test_calibrated_values_reach_the_component_data_and_scenario_overrides_win()
     for p in path:
         node = node[p]
     assert node == pytest.approx(v * 1.01)
+
+
+def test_ordering_violation():
+    """A published ordering ("A has the largest jerk of A-I") is a one-sided penalty: zero when
+    it holds, the relative overshoot of the best other run when it does not, 1 when missing."""
+    ach = {"A": {"j_max": 200.0, "t_start": 0.9}, "B": {"j_max": 150.0, "t_start": 0.7},
+           "E": {"j_max": 90.0, "t_start": 0.6}}
+    among = ["A", "B", "E"]
+    assert calibration.ordering_violation(ach, {"run": "A", "among": among, "metric": "j_max",
+                                                "extreme": "max"}) == 0.0
+    assert calibration.ordering_violation(ach, {"run": "B", "among": among, "metric": "j_max",
+                                                "extreme": "max"}) == pytest.approx(50.0 / 150.0)
+    assert calibration.ordering_violation(ach, {"run": "E", "among": among, "metric": "t_start",
+                                                "extreme": "min"}) == 0.0
+    assert calibration.ordering_violation(ach, {"run": "A", "among": among, "metric": "t_start",
+                                                "extreme": "min"}) == pytest.approx(0.3 / 0.9)
+    ach["B"]["j_max"] = None
+    assert calibration.ordering_violation(ach, {"run": "A", "among": among, "metric": "j_max",
+                                                "extreme": "max"}) == 1.0
+    r = calibration.residuals(ach, {"A": {"j_max": 200.0}},
+                              {"orderings": [{"run": "E", "among": ["A", "E"], "metric": "j_max", "extreme": "min"}]})
+    assert r == [0.0, 0.0]

@@ -50,6 +50,8 @@ def residuals(achieved: dict, targets: dict, constraints: dict | None = None) ->
         for name in constraints.get("constraint_targets", list(targets)):
             a = achieved.get(name, {}).get("engine_accel_at_ignition_rad_s2")
             r.append(1.0 if a is None else max(0.0, (a_min - a) / a_min))
+    for o in constraints.get("orderings", ()):
+        r.append(ordering_violation(achieved, o))
     for name, tgt in targets.items():
         got = achieved.get(name, {})
         for metric in ("j_max", "t_start"):
@@ -58,6 +60,20 @@ def residuals(achieved: dict, targets: dict, constraints: dict | None = None) ->
             v = got.get(metric)
             r.append(1.0 if v is None or not math.isfinite(v) else (v - tgt[metric]) / tgt[metric])
     return r
+
+
+def ordering_violation(achieved: dict, o: dict) -> float:
+    """One-sided relative violation of an ordering the study publishes ("A has the largest jerk
+    of A-I"): ``o = {run, among, metric, extreme = "max" | "min"}``. 0 when ``run`` holds the
+    extreme of ``metric`` over ``among``; else how far the best other run lies beyond it,
+    relative to the run's own value (1 when a value is missing)."""
+    v = achieved.get(o["run"], {}).get(o["metric"])
+    others = [achieved.get(n, {}).get(o["metric"]) for n in o["among"] if n != o["run"]]
+    if v is None or not v or any(x is None for x in others):
+        return 1.0
+    if o["extreme"] == "max":
+        return max(0.0, (max(others) - v) / abs(v))
+    return max(0.0, (v - min(others)) / abs(v))
 
 
 def target_errors(achieved: dict, targets: dict) -> dict[str, float]:

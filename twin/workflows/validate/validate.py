@@ -98,8 +98,11 @@ def _calibration() -> list[Check]:
     from twin import api
     from twin.workflows.calibrate.calibration import spec
     out = []
-    for name, tgt in spec()["targets"].items():
+    sp = spec()
+    got = {}
+    for name, tgt in sp["targets"].items():
         m = api.run(api.load_scenario(BASELINE, tgt.get("overrides", {}))).metrics
+        got[name] = m
         for metric in ("j_max", "t_start"):
             if metric in tgt:
                 v = m[metric]
@@ -107,6 +110,15 @@ def _calibration() -> list[Check]:
                 goal = "goal met" if abs(e) <= 0.05 else "goal 5 % missed"
                 out.append(Check(f"calibration: {name} {metric} = {tgt[metric]:g}", abs(e) <= 0.10,
                                  f"{v if v is None else round(v, 4)} ({100 * e:+.1f} %, {goal})", "within 10 %"))
+    from twin.workflows.calibrate.calibration import ordering_violation
+    for o in sp.get("constraints", {}).get("orderings", ()):
+        viol = ordering_violation(got, o)
+        vals = {n: got[n][o["metric"]] for n in o["among"]}
+        known = {n: v for n, v in vals.items() if v is not None}
+        pick = (max if o["extreme"] == "max" else min)(known, key=known.get) if known else None
+        out.append(Check(f"calibration: {o['run']} has the {'largest' if o['extreme'] == 'max' else 'smallest'} "
+                         f"{o['metric']} of its group", viol == 0.0,
+                         f"{o['extreme']} at {pick} ({known.get(pick, math.nan):.4g})", "the study's ordering"))
     return out
 
 
