@@ -17,6 +17,9 @@ from typing import Callable, Iterable
 
 # modules a pool worker needs; the forkserver imports them once, every worker inherits them
 _PRELOAD = ["twin.api", "twin.simulate"]
+# a Dask run whose worker dies (KilledWorker, lost connection) is submitted again this many times,
+# then recorded as failed with the reason (--resume runs it again)
+DASK_RETRIES = 1
 
 
 def one_line(exc: BaseException) -> str:
@@ -91,7 +94,9 @@ def _mp_context():
 
 
 def _execute_pool(tasks: list[Task], on_done: OnDone, workers: int) -> None:
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context())
+    from .lifeline import watch
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context(), initializer=watch,
+                               initargs=(os.getpid(),))
     try:
         futures = {pool.submit(run_tree, tree, h): h for h, tree in tasks}
         for fut in as_completed(futures):
@@ -101,8 +106,11 @@ def _execute_pool(tasks: list[Task], on_done: OnDone, workers: int) -> None:
             except Exception as exc:  # noqa: BLE001 - e.g. a worker process died (BrokenProcessPool)
                 out = {"metrics": None, "error": one_line(exc), "wall_s": float("nan")}
             on_done(h, out)
-    except BaseException:
+    except BaseException:      # Ctrl-C, an error in on_done: stop the workers now, not after their run
+        processes = list((getattr(pool, "_processes", None) or {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
+        for p in processes:
+            p.terminate()
         raise
     pool.shutdown(wait=True)
 
@@ -117,16 +125,23 @@ def _execute_dask(tasks: list[Task], on_done: OnDone, address: str) -> None:
         client = Client(address, timeout=10)
     except (OSError, TimeoutError) as exc:
         raise HevtwinError(f"cannot reach the Dask scheduler at {address}: {one_line(exc)}") from None
-    futures: dict = {}
+    futures: dict = {}                  # future -> (hash, tree, attempt)
     try:
         for h, tree in tasks:
-            futures[client.submit(run_tree, tree, h, pure=False)] = h
-        for fut in dask_completed(list(futures)):
-            h = futures[fut]
+            futures[client.submit(run_tree, tree, h, pure=False)] = (h, tree, 0)
+        pending = dask_completed(list(futures))
+        for fut in pending:
+            h, tree, attempt = futures[fut]
             try:
                 out = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a worker died or lost the task
-                out = {"metrics": None, "error": one_line(exc), "wall_s": float("nan")}
+            except Exception as exc:  # noqa: BLE001 - run_tree never raises: the worker died or lost the task
+                if attempt < DASK_RETRIES:
+                    retry = client.submit(run_tree, tree, h, pure=False)
+                    futures[retry] = (h, tree, attempt + 1)
+                    pending.add(retry)
+                    continue
+                out = {"metrics": None, "wall_s": float("nan"),
+                       "error": f"worker lost ({attempt + 1} attempt{'s' if attempt else ''}): {one_line(exc)}"}
             on_done(h, out)
     except BaseException:
         for fut in futures:

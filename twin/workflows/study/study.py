@@ -38,6 +38,7 @@ import csv
 import io
 import json
 import os
+import shutil
 import sys
 import time
 import tomllib
@@ -47,6 +48,8 @@ from typing import Any, TextIO
 
 from twin.errors import HevtwinError, ScenarioError
 from twin.scenario import SCHEMA, Scenario, _flatten, validate_key
+
+from .lock import FolderLock
 
 STUDY_KEYS = ("name", "title", "description", "base", "fixed", "sweep", "variant", "points", "include")
 VARIANT_KEYS = ("name", "overrides", "description")
@@ -312,15 +315,82 @@ def result_cells(outcome: dict) -> dict[str, str]:
     return cells
 
 
+_STATUSES = ("ok", "not_started", "error")
+_HASH_CHARS = set("0123456789abcdef")
+
+
+def _row_problem(fields: list[str]) -> str | None:
+    """Why one parsed line is not a complete row of this table (None: it is)."""
+    if len(fields) != len(COLUMNS):
+        return f"{len(fields)} of {len(COLUMNS)} fields"
+    r = dict(zip(COLUMNS, fields))
+    if not r["run"].isdigit():
+        return f"run {r['run'][:20]!r}"
+    if r["status"] not in _STATUSES:
+        return f"status {r['status'][:20]!r}"
+    h = r["scenario_hash"]
+    if (h or r["status"] != "error") and not (len(h) == 16 and set(h) <= _HASH_CHARS):
+        return f"scenario_hash {h[:20]!r}"
+    try:
+        for c in ("value", "overrides") + (("metrics_other",) if r["metrics_other"] else ()):
+            json.loads(r[c])
+        for c in METRIC_COLUMNS + TIMING_COLUMNS:
+            if r[c]:
+                float(r[c])
+    except ValueError:
+        return f"column {c} unreadable"
+    return None
+
+
+def scan_table(path: Path) -> tuple[list[dict[str, str]], list[str]]:
+    """(complete rows, damaged lines) of a results table.
+
+    A row is complete when its line ends with a newline, has every column and
+    its cells read back (run index, status, hash, numbers, JSON); anything
+    else (a run cut off by a crash mid-write, a truncated or garbled file) is
+    a damaged line, described as ``"line N: why"``. A header of another
+    version is an error (the rows cannot be reused).
+    """
+    text = path.read_bytes().decode("utf-8", errors="replace")
+    lines = text.split("\n")                 # the last item: what follows the last newline
+    tail = lines.pop()
+    header = next(csv.reader([lines[0]]), []) if lines else COLUMNS
+    damaged = []
+    if header != COLUMNS:
+        if header and all(h.isidentifier() and h.islower() for h in header):
+            raise HevtwinError(f"{path}: its columns are not this version's; run the study again without --resume")
+        damaged.append("line 1: header damaged")          # the rows are still read by position
+    rows = []
+    for n, line in enumerate(lines[1:], start=2):
+        if not line:
+            continue
+        try:
+            fields = next(csv.reader([line]))
+        except csv.Error:
+            fields = []
+        why = _row_problem(fields)
+        if why:
+            damaged.append(f"line {n}: {why}")
+        else:
+            rows.append(dict(zip(COLUMNS, fields)))
+    if tail:
+        damaged.append(f"line {len(lines) + 1}: cut off (no end of line)")
+    if not lines and not tail:
+        damaged.append("empty file")
+    return rows, damaged
+
+
 def read_table(path: Path) -> list[dict[str, str]]:
-    """Rows of a results table; a half-written last line (a crash mid-write) is ignored."""
-    text = path.read_text(encoding="utf-8")
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-    reader = csv.DictReader(io.StringIO(text))
-    if reader.fieldnames is not None and reader.fieldnames != COLUMNS:
-        raise HevtwinError(f"{path}: its columns are not this version's; run the study again without --resume")
-    return [r for r in reader if None not in r and None not in r.values()]
+    """The complete rows of a results table (damaged lines, e.g. a half-written last one, are skipped;
+    :func:`scan_table` says which)."""
+    return scan_table(path)[0]
+
+
+def damage_note(path: Path, damaged: list[str]) -> str:
+    """One line on the damaged part of a table kept aside in ``<table>.damaged``."""
+    shown = "; ".join(damaged[:3]) + (f"; ... {len(damaged) - 3} more" if len(damaged) > 3 else "")
+    return (f"resume: {path} has {len(damaged)} damaged line{'s' if len(damaged) != 1 else ''} ({shown}); "
+            f"the original is kept as {path.name}.damaged and their runs are run again")
 
 
 class TableWriter:
@@ -423,8 +493,9 @@ def default_out(study_path: str | Path) -> Path:
 def run_study(path: str | Path, out: str | Path | None = None, workers: int | None = None,
               scheduler: str | None = None, resume: bool = False, overrides: dict[str, Any] | None = None,
               report: bool = True, progress: TextIO | None = None) -> StudySummary:
-    """Validate, expand and execute a study; write the table (as runs finish) and the report."""
-    from . import executors
+    """Validate, expand and execute a study; write the table (as runs finish) and the report.
+
+    The output folder is locked for the duration (``.study.lock``, see lock.py)."""
     t_start = time.perf_counter()
     if workers is not None and workers < 1:
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
@@ -432,10 +503,27 @@ def run_study(path: str | Path, out: str | Path | None = None, workers: int | No
     runs = expand(study)
     out = Path(out) if out is not None else default_out(path)
     out.mkdir(parents=True, exist_ok=True)
-    table = out / TABLE
+    lock = FolderLock(out).acquire()          # a second study on this folder stops here, one line
+    try:
+        return _run_locked(study, runs, out, lock, workers, scheduler, resume, report, progress, t_start)
+    finally:
+        lock.release()
 
+
+def _run_locked(study: Study, runs: list[Run], out: Path, lock: FolderLock, workers, scheduler, resume: bool,
+                report: bool, progress: TextIO | None, t_start: float) -> StudySummary:
+    from . import executors
+    log = sys.stderr if progress is None else progress
+    if lock.taken_over is not None:
+        print(f"study: took over the stale lock of PID {lock.taken_over} (that study is gone)", file=log)
+    table = out / TABLE
     done: dict[str, dict[str, str]] = {}       # scenario hash -> result cells of a finished run
-    previous = read_table(table) if resume and table.is_file() else []
+    previous: list[dict[str, str]] = []
+    if resume and table.is_file():
+        previous, damaged = scan_table(table)
+        if damaged:                             # keep the original before the table is rewritten
+            shutil.copyfile(table, table.with_name(table.name + ".damaged"))
+            print(damage_note(table, damaged), file=log)
     for r in previous:                          # failed rows are run again
         if r["scenario_hash"] and r["status"] in ("ok", "not_started"):
             done[r["scenario_hash"]] = {c: r[c] for c in RESULT_COLUMNS}
@@ -456,7 +544,7 @@ def run_study(path: str | Path, out: str | Path | None = None, workers: int | No
         stale = sum(1 for r in previous if r["scenario_hash"] not in wanted)
         print(f"resume: {reused} of {len(runs)} runs already in {table}"
               + (f"; {stale} old rows match no run of this study and are dropped" if stale else ""),
-              file=sys.stderr if progress is None else progress)
+              file=log)
 
     writer = TableWriter(table, list(rows.values()))
     bar = Progress(len(by_hash), progress)
