@@ -11,8 +11,10 @@ Conventions (stated once, used everywhere)
 * Cycle angle phi (rad inside the code, deg in data and docstrings) of a
   cylinder: phi = 0 at gas-exchange TDC; intake 0-180 deg, compression
   180-360, firing TDC at 360, expansion 360-540, exhaust 540-720.
-  Cylinder 1: phi_1 = 180 deg + ICA + theta (ICA = piston angle after BDC in the
-  compression stroke at rest). Firing order 1-3-4-2: cylinders 3, 4, 2 lag
+  Cylinder 1: phi_1 = 180 deg + ICA + theta, ICA = cylinder 1's crank position at
+  rest measured from BDC at the start of its compression stroke, over the whole
+  cycle 0-720 deg (0-180 compression, 180-360 expansion, 360-540 exhaust,
+  540-720 intake; 720 is 0 again). Firing order 1-3-4-2: cylinders 3, 4, 2 lag
   cylinder 1 by 180, 360, 540 deg. Internally cylinders are indexed k = 0..3
   in firing order (phi_k = phi_1 - k*pi); diagnostics report them in
   cylinder-number order 1, 2, 3, 4.
@@ -76,7 +78,7 @@ class CylinderEngine(EngineData, MotoringMaps):
         self.coolant_temp_C = _number(coolant_temp_C, "coolant_temp_C", lo=-60.0, hi=150.0)
         self.manifold_pressure_kPa = _number(manifold_pressure_kPa, "manifold_pressure_kPa", lo=0.0, lo_open=True)
         self.ivc_deg = _number(ivc_deg, "ivc_deg", lo=0.0, hi=180.0)
-        self.initial_crank_angle_deg = _number(initial_crank_angle_deg, "initial_crank_angle_deg", lo=0.0, hi=180.0)
+        self.initial_crank_angle_deg = _number(initial_crank_angle_deg, "initial_crank_angle_deg", lo=0.0, hi=720.0)
         self.ert_ratio = _number(ert_ratio, "ert_ratio", lo=0.0)
         self.heat_transfer = bool(heat_transfer)
         self.gas_exchange = bool(gas_exchange)
@@ -95,7 +97,13 @@ class CylinderEngine(EngineData, MotoringMaps):
 
     # -- state ------------------------------------------------------------
     def reset(self) -> None:
-        """State at rest at theta = 0: every cylinder at ambient p and T at its own volume (phased by ICA)."""
+        """State at rest at theta = 0: every cylinder at ambient p and T at its own volume (phased by ICA).
+
+        Ambient in every cylinder, whatever its valves: a stopped engine's closed cylinders have leaked
+        down through the ring pack and its open ones breathe an intake and exhaust at rest (nothing
+        pumps them). Where each cylinder stopped in its cycle (ICA, 0-720 deg) then decides, through
+        the valve timing, which cylinders trap and compress that gas first once the crank turns.
+        """
         self._theta = 0.0
         self._time = 0.0
         # cylinders k and k + 2 are 360° apart: the same volume (exactly, _advance relies on it)

@@ -604,3 +604,26 @@ def test_compiled_step_and_map_cost():
     t0 = time.perf_counter()
     make().build_maps()
     assert time.perf_counter() - t0 < 0.5    # ~0.03 s
+
+
+def _crank(eng, seconds: float, rpm: float = 300.0):
+    th, torques = 0.0, []
+    for _ in range(int(seconds / 1e-4)):
+        torques.append(eng.step(th, rpm * RPM, 1e-4))
+        th = eng.diagnostics()["theta_rad"]
+    return torques
+
+
+def test_initial_crank_angle_covers_the_whole_four_stroke_cycle():
+    """ICA is cylinder 1's position from BDC of its compression stroke over 0-720°: 720° is 0° again;
+    ICA + 360° puts cylinder 1 in its exhaust stroke and cylinder 4 where cylinder 1 was (same total
+    torque from the same ambient gas at rest, the other cylinder compresses first)."""
+    assert _crank(make(initial_crank_angle_deg=0.0), 0.02) == _crank(make(initial_crank_angle_deg=720.0), 0.02)
+    a, b = make(initial_crank_angle_deg=95.0), make(initial_crank_angle_deg=455.0)
+    assert _crank(a, 0.05) == pytest.approx(_crank(b, 0.05), rel=1e-9, abs=1e-9)
+    da, db = a.diagnostics(), b.diagnostics()
+    assert da["cycle_angle_deg"][0] == pytest.approx(db["cycle_angle_deg"][3])      # cylinder 1 <-> cylinder 4
+    assert da["peak_pressure_Pa"][0] == pytest.approx(db["peak_pressure_Pa"][3])
+    assert da["peak_pressure_Pa"][0] > 1.5 * da["peak_pressure_Pa"][3]              # 1 compresses, 4 exhausts
+    with pytest.raises(ValueError, match="initial_crank_angle_deg"):
+        make(initial_crank_angle_deg=720.5)

@@ -41,7 +41,8 @@ SCHEMA: dict[str, Field] = {
     "engine.coolant_temp_C": F(25.0, float, -40, 130, unit="°C"),
     "engine.ert_ratio": F(1.0, float, 0.0, 3.0, doc="scale of the engine ripple torque"),
     "engine.initial_crank_angle_deg": F(95.0, float, 0.0, 720.0, unit="deg",
-                                        doc="cylinder 1 piston angle after BDC at rest"),
+                                        doc="cylinder 1's crank position at rest from BDC at the start of its compression "
+                                            "stroke, over the 4-stroke cycle (0-180 compression ... 540-720 intake)"),
     "engine.manifold_pressure_kPa": F(101.0, float, 10.0, 250.0, unit="kPa"),
     "engine.ivc_deg": F(50.0, float, 0.0, 180.0, unit="deg", doc="intake valve closing after BDC"),
     "engine.ecvt_torque_Nm": F(40.0, float, 0.0, 145.0, unit="N·m",
@@ -70,7 +71,9 @@ SCHEMA: dict[str, Field] = {
     "motors.mg1_torque_ratio": F(1.0, float, 0.0, 5.0, lo_open=True),
     "motors.mg2_torque_ratio": F(1.0, float, 0.0, 5.0, lo_open=True),
     "operating_point.name": F("C", str, choices=tuple("ABCDEFGHI"), doc="start condition point"),
-    "operating_point.speed_km_h": F(OPTIONAL, float, 0.0, 250.0, unit="km/h",
+    # EV drive with the engine at rest spins MG1 at i1·ω_ring: 150 km/h is ≈ 16,500 rpm, the top of
+    # its rotor's range (beyond it the run diverges at once); ring_speed_rad_s = 500 is ≈ 138 km/h
+    "operating_point.speed_km_h": F(OPTIONAL, float, 0.0, 150.0, unit="km/h",
                                     doc="overrides the point's vehicle speed"),
     "operating_point.ring_torque_Nm": F(OPTIONAL, float, -500.0, 500.0, unit="N·m",
                                         doc="overrides the point's ring demand torque"),
@@ -80,17 +83,21 @@ SCHEMA: dict[str, Field] = {
     "vehicle.dynamometer": F(False, bool, doc="bench test: a speed-holding dynamometer replaces the vehicle"),
     "solver.integrator": F("generalized_alpha", str,
                            choices=("generalized_alpha", "trapezoidal", "rk44")),
-    "solver.step_s": F(1e-4, float, 0.0, 1e-2, unit="s", lo_open=True),
+    # below 1e-5 s nothing changes but the cost (the tune reference runs at 2e-5 s)
+    "solver.step_s": F(1e-4, float, 1e-5, 1e-2, unit="s"),
     "solver.spectral_radius": F(0.8, float, 0.0, 1.0, doc="generalized-alpha rho_inf"),
     "solver.fuse_meshes": F(True, bool, doc="the 12 mesh spring-dampers as one GenericODE2 (false: 12 items)"),
     "solver.newton_relative_tolerance": F(1e-5, float, 0.0, 1e-2, lo_open=True,
                                           doc="implicit solvers' Newton tolerance (relative residual)"),
-    "simulation.end_time_s": F(3.0, float, 0.0, 100.0, unit="s", lo_open=True,
+    # at least one step of the coarsest solver.step_s (a shorter run has no step to take)
+    "simulation.end_time_s": F(3.0, float, 0.01, 100.0, unit="s",
                                doc="hard cap of the simulated time"),
     "simulation.after_ignition_s": F(0.5, float, 0.0, 100.0, unit="s",
                                      doc="simulated time kept after ignition"),
     "output.sample_time_s": F(5e-4, float, 0.0, 0.1, unit="s", lo_open=True),
-    "metrics.jerk_filter_Hz": F(30.0, float, 0.0, 1000.0, unit="Hz", lo_open=True),
+    # below 1 Hz the filter removes the driveline's first modes (a few Hz) the jerk is about, and the
+    # zero-phase filter's start-up solve becomes singular
+    "metrics.jerk_filter_Hz": F(30.0, float, 1.0, 1000.0, unit="Hz"),
     "metrics.window_after_ignition_s": F(0.3, float, 0.0, 100.0, unit="s"),
 }
 

@@ -125,7 +125,8 @@ class EngineData:
         self._map_warmup = int(_data(e, cm + "map_warmup_cycles", lo=1.0))
 
         self.friction_band_rad_s = _data(e, "friction.zero_speed_band_rad_s", lo=0.0, lo_open=True)
-        self.phi0_rad = PI + self.initial_crank_angle_deg * DEG   # cycle angle of cylinder 1 at theta = 0
+        # cycle angle of cylinder 1 at theta = 0 (ICA 720 deg is ICA 0: the same cycle position, exactly)
+        self.phi0_rad = PI + (self.initial_crank_angle_deg % 720.0) * DEG
 
     def _setup_friction_table(self, e: dict) -> None:
         """Tabulate T_F magnitude G(|w|) = friction_torque_Nm(|w|)*smooth_sign(|w|) once (vectorised).
