@@ -68,8 +68,9 @@ SCHEMA: dict[str, Field] = {
                             doc="which power the limits hold: each motor's own (per_motor) or the net bus"),
     "battery.charge_limit_kW": F(OPTIONAL, float, 0.0, 500.0, unit="kW", lo_open=True),
     "battery.discharge_limit_kW": F(OPTIONAL, float, 0.0, 500.0, unit="kW", lo_open=True),
-    "motors.mg1_torque_ratio": F(1.0, float, 0.0, 5.0, lo_open=True),
-    "motors.mg2_torque_ratio": F(1.0, float, 0.0, 5.0, lo_open=True),
+    # the ratio scales the current limit; a vanishing machine (< 5 %) leaves no envelope to solve
+    "motors.mg1_torque_ratio": F(1.0, float, 0.05, 5.0),
+    "motors.mg2_torque_ratio": F(1.0, float, 0.05, 5.0),
     "operating_point.name": F("C", str, choices=tuple("ABCDEFGHI"), doc="start condition point"),
     # EV drive with the engine at rest spins MG1 at i1·ω_ring: 150 km/h is ≈ 16,500 rpm, the top of
     # its rotor's range (beyond it the run diverges at once); ring_speed_rad_s = 500 is ≈ 138 km/h
