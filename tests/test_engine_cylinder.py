@@ -18,9 +18,17 @@ BASE = dict(coolant_temp_C=25.0, manifold_pressure_kPa=101.0, ivc_deg=50.0,
             initial_crank_angle_deg=95.0, ert_ratio=1.0)
 
 
+def engine_data():
+    """The engine data file with the ring-pack leak area at the value the reference trajectories
+    below were recorded with (the file now holds the calibrated value)."""
+    data = datafile.load("engine")
+    data["gas"]["blowby_area_m2"] = 0.08e-6
+    return data
+
+
 def make(**kw):
     flags = {k: kw.pop(k) for k in ("heat_transfer", "gas_exchange", "blowby") if k in kw}
-    return CylinderEngine(datafile.load("engine"), **{**BASE, **kw}, **flags)
+    return CylinderEngine(engine_data(), **{**BASE, **kw}, **flags)
 
 
 def steady_cycle(eng, rpm, step_deg=0.5, warmup=2):

@@ -86,7 +86,7 @@ def test_condition_point_boundary_shape():
     assert boundary_torque_Nm(10.0, 180.0, 20.0, 1.0, 1.0) == pytest.approx(360.0)
     assert boundary_torque_Nm(40.0, 70.0, 20.0, 1.0, 0.0) == pytest.approx(70.0)
     base = {"data.condition_points.boundary_tilt": 0.0, "data.condition_points.speed_scale": 1.0,
-            "data.condition_points.ring_torque_scale": 1.0}
+            "data.condition_points.ring_torque_scale": 1.0, "data.condition_points.speed_spread": 1.0}
     pts = Scenario.from_dict({}).component("condition_points")
     for name in "ACI":
         sc = Scenario.from_dict({"operating_point": {"name": name}}).with_overrides(base)
@@ -96,6 +96,12 @@ def test_condition_point_boundary_shape():
     assert d["C"][1] == pytest.approx(pts["C"]["ring_torque_Nm"])
     assert d["A"][1] > pts["A"]["ring_torque_Nm"] and d["I"][1] < pts["I"]["ring_torque_Nm"]
     assert d["A"][0] == pytest.approx(1.5 * pts["A"]["speed_km_h"] / 3.6)
+    narrow = {**base, "data.condition_points.speed_spread": 0.5}
+    v = {n: condition_point(Scenario.from_dict({"operating_point": {"name": n}}).with_overrides(narrow))[0]
+         for n in "ACI"}
+    assert v["C"] == pytest.approx(pts["C"]["speed_km_h"] / 3.6)
+    assert v["A"] / v["C"] == pytest.approx((pts["A"]["speed_km_h"] / pts["C"]["speed_km_h"]) ** 0.5)
+    assert v["I"] / v["C"] == pytest.approx((pts["I"]["speed_km_h"] / pts["C"]["speed_km_h"]) ** 0.5)
 
 
 def test_limit_rule_is_a_checked_choice():
