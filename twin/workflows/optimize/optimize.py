@@ -50,8 +50,8 @@ from typing import Any, TextIO
 from twin.errors import HevtwinError
 from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_factors, positive_int, read_spec,
                                           section, string_list)
-from twin.workflows.study.study import (POINT_KEY, TABLE, Progress, Run, execute_runs, finished_cells, make_run,
-                                       read_table)
+from twin.workflows.study.study import (POINT_KEY, TABLE, Progress, Run, execute_runs, finished_cells,
+                                       folder_locked, make_run, read_table)
 
 from .trials import OPTIMUM, STORAGE, choose_optimum, result
 
@@ -345,13 +345,19 @@ def run_optimize(path: str | Path, out: str | Path | None = None, workers: int |
                  trials: int | None = None, batch: int | None = None, storage: str | None = None,
                  evaluator: str | None = None, progress: TextIO | None = None) -> OptimizeSummary:
     """Search, compare with the [compare] settings, and write the folder."""
-    from .report import write_outputs
     t_wall = time.perf_counter()
     if workers is not None and workers < 1:
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
     spec = load_spec(path, overrides, trials, batch)
     out = Path(out) if out is not None else default_out(path)
     out.mkdir(parents=True, exist_ok=True)
+    with folder_locked(out, progress):        # one search per output folder (--storage: one folder per worker)
+        return _search(spec, out, workers, scheduler, resume, storage, evaluator, progress, t_wall)
+
+
+def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, storage: str | None,
+            evaluator: str | None, progress: TextIO | None, t_wall: float) -> OptimizeSummary:
+    from .report import write_outputs
     shared = storage is not None
     storage = storage or f"sqlite:///{(out / STORAGE).resolve()}"
     study = make_study(spec, storage, fresh=not (resume or shared))

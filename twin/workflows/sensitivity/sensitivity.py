@@ -57,7 +57,8 @@ import numpy as np
 from twin.errors import HevtwinError
 from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_factors, positive_int, read_spec,
                                           section, string_list)
-from twin.workflows.study.study import (METRIC_COLUMNS, POINT_KEY, TABLE, Run, _cell, execute_runs, make_run)
+from twin.workflows.study.study import (METRIC_COLUMNS, POINT_KEY, TABLE, Run, _cell, execute_runs, folder_locked,
+                                       make_run)
 
 SPEC_KEYS = ("name", "title", "description", "base", "fixed", "outputs", "methods", "morris", "sobol", "factors")
 METHODS = ("morris", "sobol")
@@ -325,9 +326,10 @@ def run_sensitivity(path: str | Path, out: str | Path | None = None, workers: in
     designs, runs = expand(spec)
     out = Path(out) if out is not None else default_out(path)
     out.mkdir(parents=True, exist_ok=True)
-    write_sample(out / SAMPLE_TABLE, spec, designs)
-    rows, executed, reused = execute_runs(runs, out / TABLE, workers=workers, scheduler=scheduler, resume=resume,
-                                          progress=progress, evaluator=evaluator)
+    with folder_locked(out, progress):        # one run per output folder
+        write_sample(out / SAMPLE_TABLE, spec, designs)
+        rows, executed, reused = execute_runs(runs, out / TABLE, workers=workers, scheduler=scheduler,
+                                              resume=resume, progress=progress, evaluator=evaluator)
     outcomes = []
     for method, design in designs.items():
         outcomes += analyse(spec, method, design, [r for r in rows if r["study"] == method])
