@@ -180,3 +180,19 @@ def test_a_malformed_spec_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "variables.control.scurve_a.log" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_folder_in_use_stops_both_commands(tmp_path):
+    """The study lock guards the output folders of sensitivity and optimize too (host elsewhere: in use)."""
+    from twin.errors import HevtwinError
+    from twin.workflows.sensitivity.sensitivity import run_sensitivity
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".study.lock").write_text("1 some-other-host\n")
+    with pytest.raises(HevtwinError, match="in use by another study"):
+        run_optimize(write(tmp_path, SPEC), out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    sens = write(tmp_path, f'base = {BASE}\n[factors]\n"engine.ivc_deg" = [50, 150]\n"engine.coolant_temp_C" = [25, 85]\n',
+                 "sens.toml")
+    with pytest.raises(HevtwinError, match="in use by another study"):
+        run_sensitivity(sens, out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    assert sorted(p.name for p in out.iterdir()) == [".study.lock"]
