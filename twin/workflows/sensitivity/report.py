@@ -37,12 +37,21 @@ def morris_figure(o, unit: str, path: Path) -> None:
     ax.errorbar(mu, sig, xerr=conf, fmt="o", color="tab:blue", ecolor="0.7", capsize=2)
     top = max(np.nanmax(mu + conf), np.nanmax(sig), 1e-12) * 1.08
     ax.plot([0, top], [0, top], "--", color="0.6", lw=0.8, label="σ = μ* (nonlinear / interacting above)")
-    small = []
-    for k, x, y in zip(ks, mu, sig):
-        if max(x, y) >= 0.03 * top:
-            ax.annotate(_short(k), (x, y), textcoords="offset points", xytext=(4, 3), fontsize=7)
-        else:
+    small, placed = [], []                      # label boxes in axes fractions, placed greedily upwards
+    for k, x, y in sorted(zip(ks, mu, sig), key=lambda t: (-t[2], -t[1])):
+        if max(x, y) < 0.03 * top:
             small.append(_short(k))
+            continue
+        x0, y0 = x / top + 0.012, y / top + 0.012
+        w, h = 0.0115 * len(_short(k)), 0.032
+        free = lambda fx, fy: 0.0 <= fy <= 0.9 and not any(      # noqa: E731
+            fx < bx + bw and bx < fx + w and fy < by + bh and by < fy + h for bx, by, bw, bh in placed)
+        spots = [(x0 + dx, y0 + dy * h) for dx in (0.0, 0.2, 0.4) for n in range(12) for dy in (n, -n)]
+        fx, fy = next((p for p in spots if free(*p)), (x0, y0))
+        placed.append((fx, fy, w, h))
+        moved = abs(fy - y0) + abs(fx - x0) > 1e-9
+        ax.annotate(_short(k), (x, y), xytext=(fx * top, fy * top), textcoords="data", fontsize=7, va="bottom",
+                    arrowprops=dict(arrowstyle="-", color="0.6", lw=0.5) if moved else None)
     if small:                                   # unlabelled points: named in the legend
         import textwrap
         ax.plot([], [], " ", label=textwrap.fill("near 0: " + ", ".join(small), 70))
@@ -99,9 +108,11 @@ def _stability(o) -> str:
     rho = float(spearmanr(a, b).statistic) if len(set(b)) > 1 else float("nan")
     shared = len(set(full[:3]) & set(half[:3]))
     moved = max(abs(full.index(k) - half.index(k)) for k in keys)
-    if shared == 3 and rho >= 0.8:
+    if shared == 3 and rho >= 0.8 and moved <= 2:
         verdict = "stable"
-    elif shared >= 2:
+    elif shared == 3:
+        verdict = "the top three are stable, the order below them is not"
+    elif shared == 2:
         verdict = "the leaders are fairly stable, the order below them is not"
     else:
         verdict = "not stable: take a larger sample"
