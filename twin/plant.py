@@ -177,6 +177,7 @@ class ExudynPlant:
         # ripple: its torque, at mid-step, is set as the load value.
         self.engine_ripple = None if hasattr(engine, "torque_at") else LinearInStep(initial_Nm=0.0)
         self._engine_t_end = None
+        self.engine_torque_Nm = 0.0      # engine torque at the end of the present step (outputs)
 
         self.loads = {
             "mg1": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["mg1"]], load=0.0)),
@@ -227,7 +228,8 @@ class ExudynPlant:
         """Engine torque for the step [t, t + h] (called from the pre-step with the crank speed)."""
         n = self.nodes[INDEX["engine"]]
         if self.engine_ripple is None:
-            self.mbs.SetLoadParameter(self.loads["engine"], "load", self.engine.torque_at(t + 0.5 * h, w_e))
+            self.engine_torque_Nm = self.engine.torque_at(t + 0.5 * h, w_e)
+            self.mbs.SetLoadParameter(self.loads["engine"], "load", self.engine_torque_Nm)
             return
         th = self.mbs.GetNodeOutput(n, exu.OutputVariableType.Coordinates)
         if self._engine_t_end is None:
@@ -237,6 +239,17 @@ class ExudynPlant:
         t_start = self._engine_t_end
         self._engine_t_end = self.engine.step(th, w_e, h)
         self.engine_ripple.set(t, h, t_start, self._engine_t_end)
+        self.engine_torque_Nm = self._engine_t_end
+
+    def release(self) -> None:
+        """Drop the user functions and the system: they refer back to Python objects that refer
+        to this system (a cycle through C++ that the garbage collector cannot break)."""
+        mbs = self.mbs
+        mbs.SetPreStepUserFunction(0)
+        for ld in self.loads.values():
+            mbs.SetLoadParameter(ld, "loadUserFunction", 0)
+        self._symbolic = []
+        self.SC.Reset()
 
     def update_road_load(self) -> None:
         w_v = self.mbs.GetNodeOutput(self._n_vehicle, exu.OutputVariableType.Coordinates_t)

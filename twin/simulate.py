@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import time
 from functools import partial
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import exudyn as exu
 import numpy as np
@@ -18,9 +18,10 @@ from bodies import engine_friction, vehicle
 from bodies.battery import Battery
 from bodies.dc_bus import DcBus
 from bodies.engine_mean import MeanEngine
-from bodies.layout import INDEX, N_DOF
+from bodies.layout import DOFS, INDEX, N_DOF
 from bodies.pmsm import PMSM
 from controllers.ecu import ECU, EcuConfig, battery_aware_limit
+from controllers.sequencer import EV, STAGE_NAMES
 
 from . import linear, parameters
 from .errors import ScenarioError, SimulationError
@@ -111,46 +112,214 @@ def ecu_config(sc: Scenario, p: parameters.PlantParams, ring_demand_Nm: float, i
     )
 
 
-def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
-    p = parameters.build(sc)
-    v0, ring_demand = condition_point(sc)
-    engine = make_engine(sc, p.engine)
-    mg1, mg2 = make_motors(sc)
-    battery = make_battery(sc)
-    bus = DcBus(battery, mg1, mg2)
-    brk = p.brake
-    ign = engine_friction.ignition_speed_rad_s(sc["engine.coolant_temp_C"], p.engine)
-    ts = sc["control.sample_time_s"]
-    h = sc["solver.step_s"]
-    for key in ("control.sample_time_s", "output.sample_time_s"):
-        ratio = sc[key] / h
-        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6 * ratio:
-            raise ScenarioError(f"{key} = {sc[key]:g} s must be a whole multiple of solver.step_s = {h:g} s")
-    cfg = ecu_config(sc, p, ring_demand, ign)
-    ecu = ECU(cfg, p.lever, lambda w: float(engine.mean_motoring_torque_Nm(w)), mg1, mg2,
-              battery.power_limits_W, partial(battery_aware_limit, i1=p.lever.i1, i2=p.lever.i2,
-                                                     rule=sc["battery.limit_rule"]))
-    if hasattr(engine, "build_maps"):
-        engine.build_maps()          # motoring + heat-release maps, before the clock starts
-    q0, w0, t_mg = initial_state(p, v0, ring_demand)
-    ecu.t_cmd = ecu.t_est = t_mg
-    plant = ExudynPlant(p, engine, mg1.torque_lag_s, mg2.torque_lag_s, q0, w0, t_mg, brk["apply_pressure_Pa"],
-                        fuse_meshes=sc["solver.fuse_meshes"])
-    sensors = plant.add_sensors(full=full_record)
-    mbs = plant.mbs
+LOG_KEYS = ("t", "stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "b1_pressure_Pa", "alpha_e_des",
+            "t_eng_used", "alpha_e_meas", "t_brake", "P_bus_W", "P_mg1_W", "P_mg2_W", "u_dc_V", "i_batt_A",
+            "soc_pct", "P_charge_limit_W", "P_discharge_limit_W")
+ECU_KEYS = ("stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "alpha_e_des", "t_eng_used", "alpha_e_meas")
+MEASURED = ("engine", "mg1", "mg2", "vehicle", "carrier", "ring")
 
-    end_cap = sc["simulation.end_time_s"]
-    after = sc["simulation.after_ignition_s"]
-    log = {k: [] for k in ("t", "stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "b1_pressure_Pa",
-                           "alpha_e_des", "t_eng_used", "alpha_e_meas", "t_brake", "P_bus_W", "P_mg1_W",
-                           "P_mg2_W", "u_dc_V", "i_batt_A", "soc_pct", "P_charge_limit_W",
-                           "P_discharge_limit_W")}
-    limited: dict[str, int] = {}
-    engine_info: dict[str, float] = {}
-    state = {"next": 0.0, "stop": None, "t": 0.0, "last_progress": 0.0}
 
-    def pre_step(mbs_, t):
+def _solver(integrator: str):
+    """Exudyn's step-wise solver object for an integrator name."""
+    if integrator == "rk44":
+        return exu.MainSolverExplicit()
+    return exu.MainSolverImplicitSecondOrder()
+
+
+class Simulation:
+    """One run as an object, advanced step-wise:
+
+        sim = Simulation(sc); sim.initialize()
+        while not sim.done and sim.time_s < t_end:
+            sim.set_ring_demand(...); sim.advance_to(sim.time_s + 0.01); y = sim.outputs()
+        raw = sim.finish()
+
+    ``advance_to`` solves Exudyn steps up to a time (a whole multiple of ``solver.step_s``)
+    keeping the state (no re-assembly). A run stops by itself ``simulation.after_ignition_s``
+    after ignition (then ``done`` is True and further ``advance_to`` calls do nothing) or at
+    ``simulation.end_time_s``. ``simulate(sc)`` = initialize + advance_to(end) + finish.
+
+    ``auto_start=False`` keeps the car in EV drive until ``request_engine_start()`` (instead of
+    starting the sequence at ``control.release_time_s``).
+    """
+
+    def __init__(self, sc: Scenario, progress=None, full_record: bool = False, auto_start: bool = True):
+        self.sc = sc
+        self.progress = progress
+        self.full_record = full_record
+        self.auto_start = auto_start
+        self.initialized = False
+        self.finished = False
+
+    # --- set-up ------------------------------------------------------------------------------
+    def initialize(self) -> None:
+        """Build plant, engine, motors, battery and ECU, assemble, and initialise the solver."""
+        if self.initialized:
+            raise RuntimeError("Simulation.initialize() called twice")
+        sc = self.sc
+        p = self.p = parameters.build(sc)
+        self.v0, self.ring_demand = v0, ring_demand = condition_point(sc)
+        engine = self.engine = make_engine(sc, p.engine)
+        mg1, mg2 = self.motors = make_motors(sc)
+        battery = self.battery = make_battery(sc)
+        self.bus = DcBus(battery, mg1, mg2)
+        brk = p.brake
+        self.ign = ign = engine_friction.ignition_speed_rad_s(sc["engine.coolant_temp_C"], p.engine)
+        self.ts = sc["control.sample_time_s"]
+        h = self.h = sc["solver.step_s"]
+        for key in ("control.sample_time_s", "output.sample_time_s"):
+            ratio = sc[key] / h
+            if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+                raise ScenarioError(f"{key} = {sc[key]:g} s must be a whole multiple of solver.step_s = {h:g} s")
+        cfg = ecu_config(sc, p, ring_demand, ign)
+        if not self.auto_start:
+            cfg = replace(cfg, release_time_s=math.inf)
+        ecu = self.ecu = ECU(cfg, p.lever, lambda w: float(engine.mean_motoring_torque_Nm(w)), mg1, mg2,
+                             battery.power_limits_W, partial(battery_aware_limit, i1=p.lever.i1, i2=p.lever.i2,
+                                                             rule=sc["battery.limit_rule"]))
+        ecu.seq.release_time_s = cfg.release_time_s
+        if hasattr(engine, "build_maps"):
+            engine.build_maps()          # motoring + heat-release maps, before the clock starts
+        q0, w0, t_mg = initial_state(p, v0, ring_demand)
+        ecu.t_cmd = ecu.t_est = t_mg
+        plant = self.plant = ExudynPlant(p, engine, mg1.torque_lag_s, mg2.torque_lag_s, q0, w0, t_mg,
+                                         brk["apply_pressure_Pa"], fuse_meshes=sc["solver.fuse_meshes"])
+        self.sensors = plant.add_sensors(full=self.full_record)
+        mbs = plant.mbs
+        self.end_cap = sc["simulation.end_time_s"]
+        self.after = sc["simulation.after_ignition_s"]
+        self.log = {k: [] for k in LOG_KEYS}
+        self.limited: dict[str, int] = {}
+        self.engine_info: dict[str, float] = {}
+        self.state = {"next": 0.0, "stop": None, "t": 0.0, "last_progress": 0.0}
+        self.elec: dict = {}
+        self.ecu_out: dict = {}
+
+        mbs.SetPreStepUserFunction(self._guarded_pre_step)
+        mbs.Assemble()
+        ss = self.ss = exu.SimulationSettings()
+        ti = ss.timeIntegration
+        ti.numberOfSteps = int(round(self.end_cap / h))
+        ti.endTime = self.end_cap
+        ti.verboseMode = 0
+        ti.generalizedAlpha.spectralRadius = sc["solver.spectral_radius"]
+        ti.generalizedAlpha.computeInitialAccelerations = True
+        ti.solverType = SOLVERS[sc["solver.integrator"]]      # what exu.SolveDynamic sets
+        if sc["solver.integrator"] == "trapezoidal":
+            ti.generalizedAlpha.useNewmark = True
+            ti.generalizedAlpha.useIndex2Constraints = True
+        ss.solutionSettings.writeSolutionToFile = False
+        ss.solutionSettings.sensorsWritePeriod = self.out_dt = sc["output.sample_time_s"]
+        ss.timeIntegration.newton.relativeTolerance = sc["solver.newton_relative_tolerance"]
+        ss.displayStatistics = False
+        ss.displayComputationTime = False
+        self.solver = _solver(sc["solver.integrator"])
+        self.wall_s = 0.0
+        self._steps_done = 0
+        self._chunk_end = self._sensor_clock = None
+        wall0 = time.perf_counter()
+        try:
+            ok = self.solver.InitializeSolver(mbs, ss)
+        except Exception as exc:
+            self._release()
+            raise SimulationError(f"solver initialisation failed: {' '.join(str(exc).split())[:300]}") from None
+        self.wall_s += time.perf_counter() - wall0
+        if not ok:
+            self._release()
+            raise SimulationError("solver initialisation failed")
+        self._h_solver = self.end_cap / ti.numberOfSteps     # the step as Exudyn computes it
+        self.initialized = True
+
+    # --- external inputs ------------------------------------------------------------------------
+    def set_ring_demand(self, torque_Nm: float) -> None:
+        """Drive torque the ring must deliver [N·m] (> 0 drives the car), from the next ECU sample."""
+        self.ecu.cfg = replace(self.ecu.cfg, ring_demand_Nm=float(torque_Nm))
+
+    def request_engine_start(self) -> bool:
+        """Start the built-in start sequence (B1 release, cranking, ignition) at the next ECU
+        sample; False if it has already begun."""
+        seq = self.ecu.seq
+        if seq.stage != EV:
+            return False
+        seq.release_time_s = min(seq.release_time_s, self.state["next"])
+        return True
+
+    def set_battery_limits(self, charge_kW: float | None = None, discharge_kW: float | None = None) -> None:
+        """Battery power limits [kW, positive magnitudes]; None returns that limit to the
+        battery's SOC/temperature map."""
+        self.battery.charge_limit_kW = None if charge_kW is None else float(charge_kW)
+        self.battery.discharge_limit_kW = None if discharge_kW is None else float(discharge_kW)
+
+    # --- time --------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        """Simulated time reached (end of the last solved step)."""
+        return self._steps_done * self.h
+
+    @property
+    def done(self) -> bool:
+        """The run has ended by itself (time after ignition elapsed, or end_time_s reached)."""
+        return self.state["stop"] == "done" or self._steps_done >= self.ss.timeIntegration.numberOfSteps
+
+    def advance_to(self, t_s: float) -> None:
+        """Solve the steps up to time t_s (a whole multiple of solver.step_s, not beyond
+        simulation.end_time_s). Raises ScenarioError for a bad time, SimulationError when the
+        run fails."""
+        if not self.initialized or self.finished:
+            raise RuntimeError("advance_to needs an initialized, unfinished Simulation")
+        n = t_s / self.h
+        k = int(round(n))
+        if abs(n - k) > 1e-6 * max(1.0, abs(n)):
+            raise ScenarioError(f"advance_to({t_s:g}): not a whole multiple of solver.step_s = {self.h:g} s")
+        if k > self.ss.timeIntegration.numberOfSteps:
+            raise ScenarioError(f"advance_to({t_s:g}): beyond simulation.end_time_s = {self.end_cap:g} s")
+        if k < self._steps_done:
+            raise ScenarioError(f"advance_to({t_s:g}): before the present time {self.time_s:g} s")
+        if self.done or k == self._steps_done:
+            return
+        solver, mbs, state = self.solver, self.plant.mbs, self.state
+        last = k == self.ss.timeIntegration.numberOfSteps
+        if not last:
+            # end the call at the time an uninterrupted run reaches after k steps (its clock is a
+            # running sum of the step), so no step is shortened to hit a rounded time
+            t_end = solver.it.currentTime
+            for _ in range(k - self._steps_done):
+                t_end += self._h_solver
+            solver.it.endTime = t_end
+            self._chunk_end = t_end
+        else:
+            solver.it.endTime = self.end_cap
+            self._chunk_end = None
+        if self._sensor_clock is not None:
+            # a new SolveSteps call restarts the sensor clock from its forced write at the end of
+            # the last call: put back the clock an uninterrupted run would have
+            solver.output.lastSensorsWritten = self._sensor_clock
+        wall0 = time.perf_counter()
+        ok = True
+        try:
+            ok = solver.SolveSteps(mbs, self.ss)
+        except Exception as exc:  # Exudyn raises on Newton failure; user-function errors land here too
+            self._fail(f"solver failed at t = {state['t']:.4f} s: {' '.join(str(exc).split())[:300]}")
+        finally:
+            self.wall_s += time.perf_counter() - wall0
+        stop = state["stop"]
+        if stop not in (None, "done"):
+            self._fail(stop)
+        if not ok and stop is None:
+            self._fail(f"solver did not converge at t = {state['t']:.4f} s")
+        self._steps_done = int(round(solver.it.currentTime / self.h)) if stop == "done" else k
+
+    def _fail(self, message: str):
+        self._release()
+        self.finished = True
+        raise SimulationError(message)
+
+    # --- one solver step ------------------------------------------------------------------------
+    def _pre_step(self, mbs_, t):
+        state, plant, h = self.state, self.plant, self.h
         state["t"] = t
+        if self._chunk_end is not None and t + 1.5 * h > self._chunk_end:
+            self._sensor_clock = self.solver.output.lastSensorsWritten     # before the call's last step
         plant.update_brake(t)
         w_e = plant.speed("engine")
         if not abs(w_e) < 1e4:         # also catches NaN: stop before the engine model sees it
@@ -159,9 +328,13 @@ def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
         plant.update_engine_load(t, h, w_e)
         if t + 0.5 * h < state["next"]:      # not yet this ECU sample (half a step of slack)
             return True
+        return self._ecu_sample(t)
+
+    def _ecu_sample(self, t):
+        state, plant, ts, log, engine = self.state, self.plant, self.ts, self.log, self.engine
         state["next"] += ts
         plant.update_road_load()     # aero + rolling: changes < 0.1 % per ms, refreshed at 1 kHz
-        w = {n: plant.speed(n) for n in ("engine", "mg1", "mg2", "vehicle", "carrier", "ring")}
+        w = {n: plant.speed(n) for n in MEASURED}
         for name, val in w.items():
             if not math.isfinite(val):
                 state["stop"] = f"state went non-finite at t = {t:.4f} s ({name} speed = {val})"
@@ -171,24 +344,25 @@ def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
                              f"MG1 {w['mg1']:.3g}, MG2 {w['mg2']:.3g} rad/s)")
             return False
         try:
-            elec = bus.sample(ts, plant.mg1.value(t), w["mg1"], plant.mg2.value(t), w["mg2"])
+            elec = self.bus.sample(ts, plant.mg1.value(t), w["mg1"], plant.mg2.value(t), w["mg2"])
         except ValueError as exc:       # battery driven outside its physics (SOC, max power)
             state["stop"] = f"electrical system failed at t = {t:.4f} s: {exc}"
             return False
-        chg_lim, dis_lim = battery.power_limits_W()
-        out = ecu.sample(t, w["engine"], w["mg1"], w["mg2"], w["vehicle"] / p.i0,
-                         plant.b1_pressure.value, bus.voltage_V, elec["P_bus_W"])
+        chg_lim, dis_lim = self.battery.power_limits_W()
+        ecu = self.ecu
+        out = ecu.sample(t, w["engine"], w["mg1"], w["mg2"], w["vehicle"] / self.p.i0,
+                         plant.b1_pressure.value, self.bus.voltage_V, elec["P_bus_W"])
         plant.mg1.command(t, out["t_mg1_cmd"])
         plant.mg2.command(t, out["t_mg2_cmd"])
         plant.b1_pressure.cmd = out["brake_cmd_Pa"]
         if out["fire"] and not engine.fired:
             if hasattr(engine, "diagnostics"):
-                engine_info["peak_cylinder_pressure_cranking_MPa"] = engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
-            engine.fire(sc["engine.ecvt_torque_Nm"])
+                self.engine_info["peak_cylinder_pressure_cranking_MPa"] = \
+                    engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
+            engine.fire(self.sc["engine.ecvt_torque_Nm"])
         if out["limited_by"]:
-            limited[out["limited_by"]] = limited.get(out["limited_by"], 0) + 1
-        for k in ("stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "alpha_e_des", "t_eng_used",
-                  "alpha_e_meas"):
+            self.limited[out["limited_by"]] = self.limited.get(out["limited_by"], 0) + 1
+        for k in ECU_KEYS:
             log[k].append(out[k])
         log["t"].append(t)
         log["b1_pressure_Pa"].append(plant.b1_pressure.value)
@@ -197,77 +371,118 @@ def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
             log[k].append(v)
         log["P_charge_limit_W"].append(-chg_lim)
         log["P_discharge_limit_W"].append(dis_lim)
-        if progress is not None and t - state["last_progress"] >= 0.05:
+        self.elec, self.ecu_out = elec, out
+        if self.progress is not None and t - state["last_progress"] >= 0.05:
             state["last_progress"] = t
-            progress(t, end_cap)
+            self.progress(t, self.end_cap)
         t_fire = ecu.t_fire_s
-        if t_fire is not None and t >= t_fire + after:
+        if t_fire is not None and t >= t_fire + self.after:
             state["stop"] = "done"
             return False
         return True
 
-    def guarded_pre_step(mbs_, t):
+    def _guarded_pre_step(self, mbs_, t):
         try:
-            return pre_step(mbs_, t)
+            return self._pre_step(mbs_, t)
         except Exception as exc:        # a component model refused its inputs: stop cleanly
-            state["stop"] = f"run failed at t = {t:.4f} s: {type(exc).__name__}: {exc}"
+            self.state["stop"] = f"run failed at t = {t:.4f} s: {type(exc).__name__}: {exc}"
             return False
 
-    mbs.SetPreStepUserFunction(guarded_pre_step)
-    mbs.Assemble()
-    ss = exu.SimulationSettings()
-    ti = ss.timeIntegration
-    ti.numberOfSteps = int(round(end_cap / h))
-    ti.endTime = end_cap
-    ti.verboseMode = 0
-    ti.generalizedAlpha.spectralRadius = sc["solver.spectral_radius"]
-    ti.generalizedAlpha.computeInitialAccelerations = True
-    ss.solutionSettings.writeSolutionToFile = False
-    ss.solutionSettings.sensorsWritePeriod = sc["output.sample_time_s"]
-    ss.timeIntegration.newton.relativeTolerance = sc["solver.newton_relative_tolerance"]
-    ss.displayStatistics = False
-    ss.displayComputationTime = False
-    wall0 = time.perf_counter()
-    ok = True
-    try:
-        ok = exu.SolveDynamic(mbs, ss, solverType=SOLVERS[sc["solver.integrator"]])
-    except Exception as exc:  # Exudyn raises on Newton failure; user-function errors land here too
-        raise SimulationError(f"solver failed at t = {state['t']:.4f} s: {' '.join(str(exc).split())[:300]}") from None
-    wall = time.perf_counter() - wall0
-    stop = state["stop"]
-    if stop not in (None, "done"):
-        raise SimulationError(stop)
-    if not ok and stop is None:
-        raise SimulationError(f"solver did not converge at t = {state['t']:.4f} s")
+    # --- reading -------------------------------------------------------------------------------
+    def outputs(self) -> dict:
+        """The present values: time, stage, speeds [rad/s] of every DOF, the vehicle's
+        acceleration [m/s²], motor commands and actual torques, engine and brake torques [N·m],
+        battery and bus values of the last ECU sample."""
+        plant, mbs, t = self.plant, self.plant.mbs, self.time_s
+        out = {"t_s": t, "stage": self.ecu.seq.stage, "stage_name": STAGE_NAMES[self.ecu.seq.stage],
+               "fired": self.ecu.fired, "done": self.done}
+        for name in DOFS:
+            out[f"w_{name}_rad_s"] = plant.speed(name)
+        a_v = mbs.GetNodeOutput(plant.nodes[INDEX["vehicle"]], exu.OutputVariableType.Coordinates_tt)
+        out["a_vehicle_m_s2"] = a_v * self.p.vehicle["wheel_radius_m"] / self.p.i0
+        out["v_vehicle_m_s"] = out["w_vehicle_rad_s"] * self.p.vehicle["wheel_radius_m"] / self.p.i0
+        out["T_mg1_Nm"], out["T_mg2_Nm"] = plant.mg1.value(t), plant.mg2.value(t)
+        out["T_mg1_cmd_Nm"], out["T_mg2_cmd_Nm"] = plant.mg1.cmd, plant.mg2.cmd
+        out["T_engine_Nm"] = plant.engine_torque_Nm
+        out["T_brake_Nm"] = plant.brake_torque()
+        out["b1_pressure_Pa"] = plant.b1_pressure.value
+        chg, dis = self.battery.power_limits_W()
+        out.update(soc_pct=self.battery.soc_pct, u_dc_V=self.bus.voltage_V,
+                   P_bus_W=self.elec.get("P_bus_W", 0.0), i_batt_A=self.elec.get("i_batt_A", 0.0),
+                   P_charge_limit_W=chg, P_discharge_limit_W=dis)
+        return out
 
-    series = {}
-    t_s = None
-    for name, sn in sensors.items():
-        d = mbs.GetSensorStoredData(sn)
-        if t_s is None:
-            t_s = d[:, 0]
-        series[name] = d[:, 1]
-    series = {"t": t_s, **series}
-    if not all(np.all(np.isfinite(v)) for v in series.values()):
-        raise SimulationError("non-finite values in the recorded time series")
-    ecu_log = {k: np.asarray(v, dtype=float) for k, v in log.items()}
-    if ecu.t_fire_s is None:
-        status = "not_started"
-        message = (f"engine did not reach the ignition speed {ign / RPM:.0f} rpm within "
-                   f"simulation.end_time_s = {end_cap:g} s")
-    else:
-        status, message = "ok", ""
-    ignored = list(getattr(engine, "ignored_keys", ()))
-    if hasattr(engine, "diagnostics"):
-        engine_info["peak_cylinder_pressure_MPa"] = engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
-    return RawRun(series=series, ecu_log=ecu_log, stage_start_s=dict(ecu.seq.stage_start_s),
-                  status=status, message=message, sim_time_s=float(series["t"][-1]), wall_s=wall,
-                  ignored_keys=ignored,
-                  electrical={"battery_chemical_J": battery.energy_chemical_J, "battery_loss_J": battery.loss_J,
-                              "battery_terminal_J": battery.energy_terminal_J, "charge_C": battery.charge_C,
-                              "motor_work_J": bus.work_mech_J, "motor_loss_J": bus.loss_motors_J,
-                              "soc_end_pct": battery.soc_pct, "capacity_Ah": battery.capacity_Ah},
-                  engine=engine_info,
-                  models={"engine": sc["engine.model"], "motors": "pmsm", "battery": "internal resistance",
-                          "ignition_speed_rpm": ign / RPM, "ring_demand_Nm": ring_demand,
-                          "vehicle_speed_m_s": v0, "limited_samples": limited})
+    # --- the end ------------------------------------------------------------------------------
+    def finish(self) -> RawRun:
+        """Close the solver and collect the run (the RawRun that ``simulate`` returns)."""
+        if not self.initialized or self.finished:
+            raise RuntimeError("finish needs an initialized, unfinished Simulation")
+        self.finished = True
+        try:
+            return self._collect()
+        finally:
+            self._release()
+
+    def _collect(self) -> RawRun:
+        sc, mbs, ecu, engine, battery, bus = self.sc, self.plant.mbs, self.ecu, self.engine, self.battery, self.bus
+        self.solver.FinalizeSolver(mbs, self.ss)
+        series, t_s = {}, None
+        keep = None
+        for name, sn in self.sensors.items():
+            d = mbs.GetSensorStoredData(sn)
+            if keep is None:
+                keep = _one_run_rows(d[:, 0], self.out_dt)
+                t_s = d[keep, 0]
+            series[name] = d[keep, 1]
+        series = {"t": t_s, **series}
+        if not all(np.all(np.isfinite(v)) for v in series.values()):
+            raise SimulationError("non-finite values in the recorded time series")
+        ecu_log = {k: np.asarray(v, dtype=float) for k, v in self.log.items()}
+        ign = self.ign
+        if ecu.t_fire_s is None:
+            status = "not_started"
+            message = (f"engine did not reach the ignition speed {ign / RPM:.0f} rpm within "
+                       f"simulation.end_time_s = {self.end_cap:g} s")
+        else:
+            status, message = "ok", ""
+        ignored = list(getattr(engine, "ignored_keys", ()))
+        if hasattr(engine, "diagnostics"):
+            self.engine_info["peak_cylinder_pressure_MPa"] = engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
+        return RawRun(series=series, ecu_log=ecu_log, stage_start_s=dict(ecu.seq.stage_start_s),
+                      status=status, message=message, sim_time_s=float(series["t"][-1]), wall_s=self.wall_s,
+                      ignored_keys=ignored,
+                      electrical={"battery_chemical_J": battery.energy_chemical_J, "battery_loss_J": battery.loss_J,
+                                  "battery_terminal_J": battery.energy_terminal_J, "charge_C": battery.charge_C,
+                                  "motor_work_J": bus.work_mech_J, "motor_loss_J": bus.loss_motors_J,
+                                  "soc_end_pct": battery.soc_pct, "capacity_Ah": battery.capacity_Ah},
+                      engine=self.engine_info,
+                      models={"engine": sc["engine.model"], "motors": "pmsm", "battery": "internal resistance",
+                              "ignition_speed_rpm": ign / RPM, "ring_demand_Nm": self.ring_demand,
+                              "vehicle_speed_m_s": self.v0, "limited_samples": self.limited})
+
+    def _release(self) -> None:
+        """Free the Exudyn system: the pre-step and load user functions refer back to this object
+        (a reference cycle through C++ that Python's garbage collector cannot see)."""
+        plant = getattr(self, "plant", None)
+        if plant is not None:
+            plant.release()
+
+
+def _one_run_rows(t: np.ndarray, dt: float) -> np.ndarray:
+    """Rows of the sensor record that an uninterrupted run writes: each SolveSteps call writes
+    its start state again (a repeated time) and its end state (off the output grid unless the
+    call ended there); the last row (the run's end) is always kept."""
+    keep = np.ones(len(t), dtype=bool)
+    if len(t) > 1:
+        keep[1:] = np.diff(t) > 1e-12
+        x = t / dt
+        keep[:-1] &= np.abs(x[:-1] - np.round(x[:-1])) < 1e-6
+    return keep
+
+
+def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
+    """One run start to end: Simulation(sc).initialize(), advance_to(end), finish()."""
+    sim = Simulation(sc, progress=progress, full_record=full_record)
+    sim.initialize()
+    sim.advance_to(sim.ss.timeIntegration.numberOfSteps * sim.h)
+    return sim.finish()

@@ -1,0 +1,78 @@
+"""The step-wise simulation API (twin.simulate.Simulation): chunks, inputs, outputs."""
+import numpy as np
+import pytest
+
+from twin import api
+from twin.errors import ScenarioError
+from twin.simulate import Simulation, simulate
+
+SHORT = {"engine.model": "mean", "simulation.end_time_s": 0.6, "simulation.after_ignition_s": 0.05}
+
+
+def _scenario(**extra):
+    return api.load_scenario("scenarios/baseline.toml", {**SHORT, **extra})
+
+
+def _chunked(sc, chunk_s, start_at=None):
+    sim = Simulation(sc, auto_start=start_at is None)
+    sim.initialize()
+    n = round(sc["simulation.end_time_s"] / chunk_s)
+    for k in range(1, n + 1):
+        if start_at is not None and abs(sim.time_s - start_at) < 1e-9:
+            assert sim.request_engine_start()
+        sim.advance_to(k * chunk_s)
+        y = sim.outputs()
+        assert y["t_s"] == pytest.approx(sim.time_s)
+        if sim.done:
+            break
+    return sim.finish()
+
+
+def test_chunks_give_the_one_run_trajectory():
+    """Same clock, same output grid, same ECU samples. Each SolveSteps call starts with a fresh
+    Newton Jacobian (modified Newton), so the states differ from the uninterrupted run at the
+    Newton-tolerance level (~1e-11) after the first chunk; the stick-slip of the B1 release and
+    the TDS washers then amplifies that to a few 0.1 % of the speeds."""
+    sc = _scenario()
+    one = simulate(sc)
+    chunked = _chunked(sc, 0.01)
+    assert one.stage_start_s == chunked.stage_start_s
+    assert set(one.series) == set(chunked.series)
+    np.testing.assert_array_equal(one.series["t"], chunked.series["t"])
+    np.testing.assert_array_equal(one.ecu_log["t"], chunked.ecu_log["t"])
+    ev = one.series["t"] < sc["control.release_time_s"]
+    for k, v in one.series.items():
+        scale = np.abs(v).max()
+        err = np.abs(chunked.series[k] - v)
+        assert err[ev].max() <= 1e-8 * max(scale, 1.0), k          # round-off before the release
+        if k.startswith("w_"):
+            assert err.max() <= 0.01 * scale, k
+
+
+def test_start_request_shifts_the_start_events():
+    sc = _scenario()
+    auto = simulate(sc)
+    t_rel = sc["control.release_time_s"]
+    late = _chunked(sc, 0.01, start_at=t_rel + 0.05)
+    for stage, t in auto.stage_start_s.items():
+        if stage == 1:
+            continue
+        assert late.stage_start_s[stage] == pytest.approx(t + 0.05, abs=2e-3), stage
+
+
+def test_advance_to_refuses_off_grid_times_and_setters_act():
+    sc = _scenario()
+    sim = Simulation(sc, auto_start=False)
+    sim.initialize()
+    with pytest.raises(ScenarioError):
+        sim.advance_to(0.5 * sc["solver.step_s"] + 0.01)
+    sim.advance_to(0.02)
+    a0 = sim.outputs()["a_vehicle_m_s2"]
+    sim.set_ring_demand(2.0 * sim.ring_demand)
+    sim.set_battery_limits(charge_kW=20.0, discharge_kW=30.0)
+    sim.advance_to(0.05)
+    y = sim.outputs()
+    assert y["stage_name"] == "EV" and y["a_vehicle_m_s2"] > a0
+    assert y["P_charge_limit_W"] == 20e3 and y["P_discharge_limit_W"] == 30e3
+    raw = sim.finish()
+    assert raw.status == "not_started" and raw.sim_time_s == pytest.approx(0.05)
