@@ -245,8 +245,15 @@ class Battery:
         return self.I_charge_ref_A * fc, self.I_discharge_ref_A * fd
 
     def map_power_limits_W(self, soc_pct=None, temperature_C=None):
-        """(charge_max_W, discharge_max_W) from the map (ignores overrides)."""
+        """(charge_max_W, discharge_max_W) from the map (ignores overrides); the last lookup is
+        cached (asked twice per ECU sample at the same SOC/T)."""
         s, t = self._args(soc_pct, temperature_C)
+        key = (s, t)
+        if key != getattr(self, "_lim_key", None):
+            self._lim_key, self._lim_val = key, self._map_power_limits_W(s, t)
+        return self._lim_val
+
+    def _map_power_limits_W(self, s, t):
         E, R = self.ocv_V(s, t), self.resistance_ohm(s, t)
         i_c, i_d = self.current_limits_A(s, t)
         return charge_limit_W(E, R, self.U_max_V, i_c), discharge_limit_W(E, R, self.U_min_V, i_d)

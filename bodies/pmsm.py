@@ -277,6 +277,18 @@ class PMSM:
 
     # ----------------------------------------------------------- speed context
     def _ctx(self, omega_rad_s: float, u_dc_V: float) -> _Ctx:
+        """The speed context, memoised on the exact (speed, voltage): one ECU sample asks for the
+        same few points several times (bus power, envelope, power-limit search)."""
+        key = (omega_rad_s, u_dc_V)
+        memo = self.__dict__.setdefault("_ctx_memo", {})
+        c = memo.get(key)
+        if c is None:
+            if len(memo) >= 16:
+                memo.clear()
+            c = memo[key] = self._ctx_uncached(omega_rad_s, u_dc_V)
+        return c
+
+    def _ctx_uncached(self, omega_rad_s: float, u_dc_V: float) -> _Ctx:
         omega = float(omega_rad_s)
         u_dc = float(u_dc_V)
         if not (math.isfinite(omega) and math.isfinite(u_dc)):

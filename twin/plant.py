@@ -23,6 +23,7 @@ from bodies.layout import DOFS, GEARSET_DOFS, INDEX
 from .parameters import PlantParams
 
 exu.config.suppressWarnings = True
+_POS, _VEL = exu.OutputVariableType.Coordinates, exu.OutputVariableType.Coordinates_t
 
 
 class LaggedTorque:
@@ -83,11 +84,13 @@ class LinearInStep:
         self.set(0.0, 1.0, initial_Nm, initial_Nm)
 
     def set(self, t0: float, h: float, t_start_Nm: float, t_end_Nm: float) -> None:
-        var = exu.symbolic.variables
-        var.Set(self.prefix + "t0", t0)
-        var.Set(self.prefix + "h", h)
-        var.Set(self.prefix + "T0", t_start_Nm)
-        var.Set(self.prefix + "T1", t_end_Nm)
+        var_set, pre = exu.symbolic.variables.Set, self.prefix
+        var_set(pre + "t0", t0)
+        if h != getattr(self, "_h", None):        # the step rarely changes: one set fewer per step
+            self._h = h
+            var_set(pre + "h", h)
+        var_set(pre + "T0", t_start_Nm)
+        var_set(pre + "T1", t_end_Nm)
 
     def attach(self, mbs, load: int):
         from exudyn.advancedUtilities import CreateSymbolicUserFunction
@@ -191,6 +194,7 @@ class ExudynPlant:
         if self.engine_ripple is not None:
             self._symbolic.append(self.engine_ripple.attach(mbs, self.loads["engine"]))
         self._n_vehicle = self.nodes[INDEX["vehicle"]]
+        self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
 
     # --- sensors -----------------------------------------------------------------------------
     def add_sensors(self, full: bool = False) -> dict:
@@ -222,7 +226,7 @@ class ExudynPlant:
 
     # --- runtime access ------------------------------------------------------------------------
     def speed(self, name: str) -> float:
-        return self.mbs.GetNodeOutput(self.nodes[INDEX[name]], exu.OutputVariableType.Coordinates_t)
+        return self.mbs.GetNodeOutput(self._node_of[name], _VEL)
 
     def update_engine_load(self, t: float, h: float, w_e: float) -> None:
         """Engine torque for the step [t, t + h] (called from the pre-step with the crank speed)."""
@@ -231,7 +235,7 @@ class ExudynPlant:
             self.engine_torque_Nm = self.engine.torque_at(t + 0.5 * h, w_e)
             self.mbs.SetLoadParameter(self.loads["engine"], "load", self.engine_torque_Nm)
             return
-        th = self.mbs.GetNodeOutput(n, exu.OutputVariableType.Coordinates)
+        th = self.mbs.GetNodeOutput(n, _POS)
         if self._engine_t_end is None:
             self._engine_t_end = self.engine.torque(th, w_e)
         # start of this step = end of the last one (the crank's angle differs from the
@@ -252,7 +256,7 @@ class ExudynPlant:
         self.SC.Reset()
 
     def update_road_load(self) -> None:
-        w_v = self.mbs.GetNodeOutput(self._n_vehicle, exu.OutputVariableType.Coordinates_t)
+        w_v = self.mbs.GetNodeOutput(self._n_vehicle, _VEL)
         self.mbs.SetLoadParameter(self.loads["road"], "load", self.road_torque(w_v))
 
     def update_brake(self, t: float) -> None:

@@ -217,17 +217,8 @@ class Simulation:
         self.wall_s = 0.0
         self._steps_done = 0
         self._chunk_end = self._sensor_clock = None
-        wall0 = time.perf_counter()
-        try:
-            ok = self.solver.InitializeSolver(mbs, ss)
-        except Exception as exc:
-            self._release()
-            raise SimulationError(f"solver initialisation failed: {' '.join(str(exc).split())[:300]}") from None
-        self.wall_s += time.perf_counter() - wall0
-        if not ok:
-            self._release()
-            raise SimulationError("solver initialisation failed")
         self._h_solver = self.end_cap / ti.numberOfSteps     # the step as Exudyn computes it
+        self._solver_state = "new"          # -> "stepping" (InitializeSolver done) or "closed"
         self.initialized = True
 
     # --- external inputs ------------------------------------------------------------------------
@@ -279,6 +270,36 @@ class Simulation:
             return
         solver, mbs, state = self.solver, self.plant.mbs, self.state
         last = k == self.ss.timeIntegration.numberOfSteps
+        wall0 = time.perf_counter()
+        ok = True
+        try:
+            if self._solver_state == "new" and last:
+                # start to end in one call: Exudyn's own loop (SolveSteps called from Python
+                # dispatches every step through the Python-overridable solver interface: ~10 %
+                # slower on this model)
+                self._solver_state = "closed"
+                ok = solver.SolveSystem(mbs, self.ss)
+            else:
+                if self._solver_state == "new":
+                    self._solver_state = "stepping"
+                    if not solver.InitializeSolver(mbs, self.ss):
+                        raise RuntimeError("InitializeSolver failed")
+                self._set_call_end(k, last)
+                ok = solver.SolveSteps(mbs, self.ss)
+        except Exception as exc:  # Exudyn raises on Newton failure; user-function errors land here too
+            self._fail(f"solver failed at t = {state['t']:.4f} s: {' '.join(str(exc).split())[:300]}")
+        finally:
+            self.wall_s += time.perf_counter() - wall0
+        stop = state["stop"]
+        if stop not in (None, "done"):
+            self._fail(stop)
+        if not ok and stop is None:
+            self._fail(f"solver did not converge at t = {state['t']:.4f} s")
+        self._steps_done = int(round(solver.it.currentTime / self.h)) if stop == "done" else k
+
+    def _set_call_end(self, k: int, last: bool) -> None:
+        """End time of the next SolveSteps call, and the sensor clock to resume with."""
+        solver = self.solver
         if not last:
             # end the call at the time an uninterrupted run reaches after k steps (its clock is a
             # running sum of the step), so no step is shortened to hit a rounded time
@@ -294,20 +315,6 @@ class Simulation:
             # a new SolveSteps call restarts the sensor clock from its forced write at the end of
             # the last call: put back the clock an uninterrupted run would have
             solver.output.lastSensorsWritten = self._sensor_clock
-        wall0 = time.perf_counter()
-        ok = True
-        try:
-            ok = solver.SolveSteps(mbs, self.ss)
-        except Exception as exc:  # Exudyn raises on Newton failure; user-function errors land here too
-            self._fail(f"solver failed at t = {state['t']:.4f} s: {' '.join(str(exc).split())[:300]}")
-        finally:
-            self.wall_s += time.perf_counter() - wall0
-        stop = state["stop"]
-        if stop not in (None, "done"):
-            self._fail(stop)
-        if not ok and stop is None:
-            self._fail(f"solver did not converge at t = {state['t']:.4f} s")
-        self._steps_done = int(round(solver.it.currentTime / self.h)) if stop == "done" else k
 
     def _fail(self, message: str):
         self._release()
@@ -425,7 +432,9 @@ class Simulation:
 
     def _collect(self) -> RawRun:
         sc, mbs, ecu, engine, battery, bus = self.sc, self.plant.mbs, self.ecu, self.engine, self.battery, self.bus
-        self.solver.FinalizeSolver(mbs, self.ss)
+        if self._solver_state == "stepping":
+            self.solver.FinalizeSolver(mbs, self.ss)
+            self._solver_state = "closed"
         series, t_s = {}, None
         keep = None
         for name, sn in self.sensors.items():
