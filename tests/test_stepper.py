@@ -76,3 +76,7 @@ def test_advance_to_refuses_off_grid_times_and_setters_act():
     assert y["P_charge_limit_W"] == 20e3 and y["P_discharge_limit_W"] == 30e3
     raw = sim.finish()
     assert raw.status == "not_started" and raw.sim_time_s == pytest.approx(0.05)
+    with Simulation(sc) as abandoned:           # closed (system freed) without finish()
+        abandoned.initialize()
+        abandoned.advance_to(0.01)
+    assert abandoned.finished

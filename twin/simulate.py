@@ -430,6 +430,21 @@ class Simulation:
         finally:
             self._release()
 
+    def close(self) -> None:
+        """Abandon the run without collecting it and free its Exudyn system (a Simulation that
+        is neither finished nor closed stays in memory: its system holds user functions that
+        refer back to it). Also what ``with Simulation(sc) as sim:`` does on leaving."""
+        if not self.finished:
+            self.finished = True
+            self._release()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
     def _collect(self) -> RawRun:
         sc, mbs, ecu, engine, battery, bus = self.sc, self.plant.mbs, self.ecu, self.engine, self.battery, self.bus
         if self._solver_state == "stepping":
