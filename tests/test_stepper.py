@@ -80,3 +80,15 @@ def test_advance_to_refuses_off_grid_times_and_setters_act():
         abandoned.initialize()
         abandoned.advance_to(0.01)
     assert abandoned.finished
+
+
+def test_run_stops_after_ignition_unless_told_not_to():
+    sc = _scenario(**{"simulation.end_time_s": 1.0})
+    stopped = _chunked(sc, 0.05)
+    assert stopped.status == "ok"
+    assert stopped.sim_time_s == pytest.approx(stopped.stage_start_s[4] + 0.05, abs=2e-3)
+    sim = Simulation(sc, stop_after_ignition=False)
+    sim.initialize()
+    sim.advance_to(1.0)
+    assert sim.done and sim.outputs()["fired"]
+    assert sim.finish().sim_time_s == pytest.approx(1.0)

@@ -140,11 +140,14 @@ class Simulation:
     ``simulation.end_time_s``. ``simulate(sc)`` = initialize + advance_to(end) + finish.
 
     ``auto_start=False`` keeps the car in EV drive until ``request_engine_start()`` (instead of
-    starting the sequence at ``control.release_time_s``).
+    starting the sequence at ``control.release_time_s``); ``stop_after_ignition=False`` runs on
+    to ``simulation.end_time_s`` (co-simulation).
     """
 
-    def __init__(self, sc: Scenario, progress=None, full_record: bool = False, auto_start: bool = True):
+    def __init__(self, sc: Scenario, progress=None, full_record: bool = False, auto_start: bool = True,
+                 stop_after_ignition: bool = True):
         self.sc = sc
+        self.stop_after_ignition = stop_after_ignition
         self.progress = progress
         self.full_record = full_record
         self.auto_start = auto_start
@@ -383,7 +386,7 @@ class Simulation:
             state["last_progress"] = t
             self.progress(t, self.end_cap)
         t_fire = ecu.t_fire_s
-        if t_fire is not None and t >= t_fire + self.after:
+        if t_fire is not None and self.stop_after_ignition and t >= t_fire + self.after:
             state["stop"] = "done"
             return False
         return True
