@@ -23,6 +23,7 @@ from bodies.layout import DOFS, GEARSET_DOFS, INDEX
 from .parameters import PlantParams
 
 exu.config.suppressWarnings = True
+_POS, _VEL = exu.OutputVariableType.Coordinates, exu.OutputVariableType.Coordinates_t
 
 
 class LaggedTorque:
@@ -83,11 +84,13 @@ class LinearInStep:
         self.set(0.0, 1.0, initial_Nm, initial_Nm)
 
     def set(self, t0: float, h: float, t_start_Nm: float, t_end_Nm: float) -> None:
-        var = exu.symbolic.variables
-        var.Set(self.prefix + "t0", t0)
-        var.Set(self.prefix + "h", h)
-        var.Set(self.prefix + "T0", t_start_Nm)
-        var.Set(self.prefix + "T1", t_end_Nm)
+        var_set, pre = exu.symbolic.variables.Set, self.prefix
+        var_set(pre + "t0", t0)
+        if h != getattr(self, "_h", None):        # the step rarely changes: one set fewer per step
+            self._h = h
+            var_set(pre + "h", h)
+        var_set(pre + "T0", t_start_Nm)
+        var_set(pre + "T1", t_end_Nm)
 
     def attach(self, mbs, load: int):
         from exudyn.advancedUtilities import CreateSymbolicUserFunction
@@ -177,6 +180,7 @@ class ExudynPlant:
         # ripple: its torque, at mid-step, is set as the load value.
         self.engine_ripple = None if hasattr(engine, "torque_at") else LinearInStep(initial_Nm=0.0)
         self._engine_t_end = None
+        self.engine_torque_Nm = 0.0      # engine torque at the end of the present step (outputs)
 
         self.loads = {
             "mg1": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["mg1"]], load=0.0)),
@@ -190,6 +194,7 @@ class ExudynPlant:
         if self.engine_ripple is not None:
             self._symbolic.append(self.engine_ripple.attach(mbs, self.loads["engine"]))
         self._n_vehicle = self.nodes[INDEX["vehicle"]]
+        self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
 
     # --- sensors -----------------------------------------------------------------------------
     def add_sensors(self, full: bool = False) -> dict:
@@ -221,15 +226,16 @@ class ExudynPlant:
 
     # --- runtime access ------------------------------------------------------------------------
     def speed(self, name: str) -> float:
-        return self.mbs.GetNodeOutput(self.nodes[INDEX[name]], exu.OutputVariableType.Coordinates_t)
+        return self.mbs.GetNodeOutput(self._node_of[name], _VEL)
 
     def update_engine_load(self, t: float, h: float, w_e: float) -> None:
         """Engine torque for the step [t, t + h] (called from the pre-step with the crank speed)."""
         n = self.nodes[INDEX["engine"]]
         if self.engine_ripple is None:
-            self.mbs.SetLoadParameter(self.loads["engine"], "load", self.engine.torque_at(t + 0.5 * h, w_e))
+            self.engine_torque_Nm = self.engine.torque_at(t + 0.5 * h, w_e)
+            self.mbs.SetLoadParameter(self.loads["engine"], "load", self.engine_torque_Nm)
             return
-        th = self.mbs.GetNodeOutput(n, exu.OutputVariableType.Coordinates)
+        th = self.mbs.GetNodeOutput(n, _POS)
         if self._engine_t_end is None:
             self._engine_t_end = self.engine.torque(th, w_e)
         # start of this step = end of the last one (the crank's angle differs from the
@@ -237,9 +243,20 @@ class ExudynPlant:
         t_start = self._engine_t_end
         self._engine_t_end = self.engine.step(th, w_e, h)
         self.engine_ripple.set(t, h, t_start, self._engine_t_end)
+        self.engine_torque_Nm = self._engine_t_end
+
+    def release(self) -> None:
+        """Drop the user functions and the system: they refer back to Python objects that refer
+        to this system (a cycle through C++ that the garbage collector cannot break)."""
+        mbs = self.mbs
+        mbs.SetPreStepUserFunction(0)
+        for ld in self.loads.values():
+            mbs.SetLoadParameter(ld, "loadUserFunction", 0)
+        self._symbolic = []
+        self.SC.Reset()
 
     def update_road_load(self) -> None:
-        w_v = self.mbs.GetNodeOutput(self._n_vehicle, exu.OutputVariableType.Coordinates_t)
+        w_v = self.mbs.GetNodeOutput(self._n_vehicle, _VEL)
         self.mbs.SetLoadParameter(self.loads["road"], "load", self.road_torque(w_v))
 
     def update_brake(self, t: float) -> None:
