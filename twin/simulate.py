@@ -241,6 +241,14 @@ class Simulation:
         self.battery.charge_limit_kW = None if charge_kW is None else float(charge_kW)
         self.battery.discharge_limit_kW = None if discharge_kW is None else float(discharge_kW)
 
+    def start_solver(self) -> None:
+        """Initialise Exudyn's solver now (the first ``advance_to`` does it otherwise), so that
+        ``outputs()`` at the start time shows the initial accelerations (an FMU's t = 0 outputs)."""
+        if self._solver_state == "new":
+            self._solver_state = "stepping"
+            if not self.solver.InitializeSolver(self.plant.mbs, self.ss):
+                raise SimulationError("Exudyn's InitializeSolver failed")
+
     # --- time --------------------------------------------------------------------------------
     @property
     def time_s(self) -> float:

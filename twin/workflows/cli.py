@@ -16,6 +16,7 @@ import sys
 
 from twin.errors import HevtwinError
 from twin.workflows.calibrate import cli as calibrate_cli
+from twin.workflows.fmu import cli as fmu_cli
 from twin.workflows.run import cli as run_cli
 from twin.workflows.study import cli as study_cli
 from twin.workflows.tune import cli as tune_cli
@@ -29,6 +30,7 @@ SUBCOMMANDS = (
     calibrate_cli.add_subcommand,    # hevtwin calibrate: twin/workflows/calibrate/
     validate_cli.add_subcommand,     # hevtwin validate:  twin/workflows/validate/
     tune_cli.add_subcommand,         # hevtwin tune:      twin/workflows/tune/
+    fmu_cli.add_subcommand,          # hevtwin fmu:       twin/workflows/fmu/
 )
 
 

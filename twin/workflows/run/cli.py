@@ -39,11 +39,16 @@ def cmd_run(args) -> int:
     return 0
 
 
+def add_scenario_arguments(parser, scenario_help: str = "scenario TOML file") -> None:
+    """SCENARIO and --set key=value (also used by ``hevtwin fmu``)."""
+    parser.add_argument("scenario", help=scenario_help)
+    parser.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="override a scenario key (value read as TOML: numbers, true/false, strings)")
+
+
 def add_subcommand(sub) -> None:
     r = sub.add_parser("run", help="simulate one scenario and write a results folder")
-    r.add_argument("scenario", help="scenario TOML file")
-    r.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a scenario key (value read as TOML: numbers, true/false, strings)")
+    add_scenario_arguments(r)
     r.add_argument("--out", metavar="DIR", help="results folder (default results/<scenario name>)")
     r.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     r.set_defaults(func=cmd_run)
