@@ -17,6 +17,7 @@ import sys
 from twin.errors import HevtwinError
 from twin.workflows.calibrate import cli as calibrate_cli
 from twin.workflows.optimize import cli as optimize_cli
+from twin.workflows.fmu import cli as fmu_cli
 from twin.workflows.run import cli as run_cli
 from twin.workflows.sensitivity import cli as sensitivity_cli
 from twin.workflows.study import cli as study_cli
@@ -33,6 +34,7 @@ SUBCOMMANDS = (
     tune_cli.add_subcommand,         # hevtwin tune:      twin/workflows/tune/
     sensitivity_cli.add_subcommand,  # hevtwin sensitivity: twin/workflows/sensitivity/
     optimize_cli.add_subcommand,     # hevtwin optimize:  twin/workflows/optimize/
+    fmu_cli.add_subcommand,          # hevtwin fmu:       twin/workflows/fmu/
 )
 
 
