@@ -28,25 +28,43 @@ def _chunked(sc, chunk_s, start_at=None):
     return sim.finish()
 
 
-def test_chunks_give_the_one_run_trajectory():
-    """Same clock, same output grid, same ECU samples. Each SolveSteps call starts with a fresh
-    Newton Jacobian (modified Newton), so the states differ from the uninterrupted run at the
-    Newton-tolerance level (~1e-11) after the first chunk; the stick-slip of the B1 release and
-    the TDS washers then amplifies that to a few 0.1 % of the speeds."""
+def _irregular(sc, steps):
+    """Advanced by a repeating pattern of step counts (1 step up to 5 ms)."""
+    sim = Simulation(sc)
+    sim.initialize()
+    i = 0
+    while not sim.done:
+        k = min(round(sim.time_s / sim.h) + steps[i % len(steps)], sim.ss.timeIntegration.numberOfSteps)
+        sim.advance_to(k * sim.h)
+        i += 1
+    return sim.finish()
+
+
+def _assert_same_run(one, other):
+    assert one.stage_start_s == other.stage_start_s
+    assert set(one.series) == set(other.series) and set(one.ecu_log) == set(other.ecu_log)
+    for k, v in one.series.items():
+        np.testing.assert_array_equal(other.series[k], v, err_msg=k)
+    for k, v in one.ecu_log.items():
+        np.testing.assert_array_equal(other.ecu_log[k], v, err_msg=k)
+    assert one.electrical == other.electrical
+
+
+@pytest.mark.parametrize("chunk_s", [0.0005, 0.003, 0.01, "irregular"])
+def test_chunks_give_the_one_run_trajectory(chunk_s):
+    """Bit-identical to one simulate() call over the whole run (release, stick-slip of B1 and
+    the TDS washers, ignition), whatever the chunk size: each SolveSteps call would start with a
+    fresh modified-Newton Jacobian; Simulation puts back the solver's request flag so the
+    Jacobian of the last call is reused as in the uninterrupted run."""
     sc = _scenario()
     one = simulate(sc)
-    chunked = _chunked(sc, 0.01)
-    assert one.stage_start_s == chunked.stage_start_s
-    assert set(one.series) == set(chunked.series)
-    np.testing.assert_array_equal(one.series["t"], chunked.series["t"])
-    np.testing.assert_array_equal(one.ecu_log["t"], chunked.ecu_log["t"])
-    ev = one.series["t"] < sc["control.release_time_s"]
-    for k, v in one.series.items():
-        scale = np.abs(v).max()
-        err = np.abs(chunked.series[k] - v)
-        assert err[ev].max() <= 1e-8 * max(scale, 1.0), k          # round-off before the release
-        if k.startswith("w_"):
-            assert err.max() <= 0.01 * scale, k
+    other = _irregular(sc, [1, 7, 3, 50, 13]) if chunk_s == "irregular" else _chunked(sc, chunk_s)
+    _assert_same_run(one, other)
+
+
+def test_chunks_give_the_one_run_trajectory_cylinder_engine():
+    sc = _scenario(**{"engine.model": "cylinder"})
+    _assert_same_run(simulate(sc), _chunked(sc, 0.002))
 
 
 def test_start_request_shifts_the_start_events():

@@ -222,6 +222,8 @@ class Simulation:
         self._chunk_end = self._sensor_clock = None
         self._h_solver = self.end_cap / ti.numberOfSteps     # the step as Exudyn computes it
         self._solver_state = "new"          # -> "stepping" (InitializeSolver done) or "closed"
+        self._jac_request = None            # modified Newton's update flag at the end of the last call
+        self._jac_restore = None            # ... to put back at the first step of the next call
         self.initialized = True
 
     # --- external inputs ------------------------------------------------------------------------
@@ -296,7 +298,13 @@ class Simulation:
                     if not solver.InitializeSolver(mbs, self.ss):
                         raise RuntimeError("InitializeSolver failed")
                 self._set_call_end(k, last)
+                # SolveSteps requests a fresh Newton Jacobian at its start; an uninterrupted run
+                # keeps the last one (modified Newton): the first pre-step of this call puts
+                # back the request flag the last call ended with, so the chunked run takes the
+                # one-shot run's iterations exactly (bit-identical, any chunk size)
+                self._jac_restore = self._jac_request
                 ok = solver.SolveSteps(mbs, self.ss)
+                self._jac_request = solver.conv.jacobianUpdateRequested
         except Exception as exc:  # Exudyn raises on Newton failure; user-function errors land here too
             self._fail(f"solver failed at t = {state['t']:.4f} s: {' '.join(str(exc).split())[:300]}")
         finally:
@@ -336,6 +344,9 @@ class Simulation:
     def _pre_step(self, mbs_, t):
         state, plant, h = self.state, self.plant, self.h
         state["t"] = t
+        if self._jac_restore is not None:
+            self.solver.conv.jacobianUpdateRequested = self._jac_restore
+            self._jac_restore = None
         if self._chunk_end is not None and t + 1.5 * h > self._chunk_end:
             self._sensor_clock = self.solver.output.lastSensorsWritten     # before the call's last step
         plant.update_brake(t)

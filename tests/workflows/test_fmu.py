@@ -81,16 +81,10 @@ def test_fmpy_run_matches_hevtwin_run(at_release, reference, scenario):
     for name, col in SPEEDS:
         y = ref.series[col][inside]
         err = np.abs(np.interp(t[inside] + shift, r["time"], r[name]) - y).max() / np.ptp(y)
-        # engine, motors, vehicle: within 1 % of the range over the whole start. Ring speed and
-        # acceleration: the step-wise Simulation (advanced per communication step, whatever its
-        # size) leaves the one-shot trajectory at a TDS/washer event after ~0.41 s (a ~1 ms shift
-        # of one transient: 6 % / 8 % of the range); before it they agree to 1 %
-        if name in ("w_ring", "a_vehicle"):
-            early = t[inside] < 0.4
-            err_early = np.abs(np.interp(t[inside][early] + shift, r["time"], r[name]) - y[early]).max() / np.ptp(y)
-            assert err_early < 0.01 and err < 0.12, name
-        else:
-            assert err < 0.01, name
+        # every trace within 1 % of its range over the whole start (the step-wise Simulation
+        # is the one-shot run to the bit, tests/test_stepper.py; what remains is the 1 ms later
+        # release)
+        assert err < 0.01, name
 
 
 def test_fmu_is_the_stepwise_simulation(at_release, scenario):
