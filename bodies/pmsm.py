@@ -53,6 +53,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import pmsm_kernel as _kernel
+
 SQRT3 = math.sqrt(3.0)
 _REL_TOL_ENVELOPE = 1e-6      # torques this far beyond the envelope are clipped, not refused
 _NEWTON_TOL = 1e-12           # relative step tolerance of the scalar current solves
@@ -229,6 +231,13 @@ class PMSM:
         # K = T/(1.5p) along MTPA ≈ c1·s + c2·s² (s = |i|): Newton start for the MTPA solve
         c1 = self.lam
         self._mtpa_fit = (c1, (self.peak_torque_Nm / (1.5 * self.p) - c1 * self.i_max) / self.i_max ** 2)
+        # parameters of the compiled operating point (bodies.pmsm_kernel), in its argument order
+        self._k_ctx = (self.p, self.modulation_max, self.Rs, self.i_max, self.Ld, self.Lq, self.lam,
+                       self._psiA, self._psi_min, self.peak_torque_Nm, self._idA)
+        inv = self.inverter
+        self._k_loss = (self.p, self.Ld, self.Lq, self.lam, self.Rs, self.i_max, *self._mtpa_fit, self.k_h,
+                        self.k_e, inv["V0_V"], inv["r_on_ohm"], inv["E_sw_ref_J"], inv["f_sw_Hz"], inv["I_ref_A"],
+                        inv["U_ref_V"])
 
     # ---------------------------------------------------------------- helpers
     def _mtpa_torque(self, i_s: float) -> float:
@@ -289,6 +298,19 @@ class PMSM:
         return c
 
     def _ctx_uncached(self, omega_rad_s: float, u_dc_V: float) -> _Ctx:
+        if not _kernel.COMPILED:
+            return self._ctx_py(omega_rad_s, u_dc_V)
+        omega = float(omega_rad_s)
+        u_dc = float(u_dc_V)
+        if not (math.isfinite(omega) and math.isfinite(u_dc)):
+            raise ValueError(f"{self.name}: omega_rad_s and u_dc_V must be finite, got {omega_rad_s!r}, {u_dc_V!r}")
+        if u_dc <= 0.0:
+            raise ValueError(f"{self.name}: u_dc_V must be positive, got {u_dc!r}")
+        we, psi2, t_max, id_env, feasible = _kernel.ctx(omega, u_dc, *self._k_ctx)
+        return _Ctx(we, omega, u_dc, psi2, t_max, id_env, feasible)
+
+    def _ctx_py(self, omega_rad_s: float, u_dc_V: float) -> _Ctx:
+        """The speed context in plain Python: the reference of bodies.pmsm_kernel.ctx."""
         omega = float(omega_rad_s)
         u_dc = float(u_dc_V)
         if not (math.isfinite(omega) and math.isfinite(u_dc)):
@@ -376,6 +398,14 @@ class PMSM:
                          f"{c.omega:.1f} rad/s, u_dc = {c.u_dc:.1f} V (saturate first: PMSM.saturate)")
 
     def _losses_ctx(self, T: float, c: _Ctx):
+        if not _kernel.COMPILED:
+            return self._losses_py(T, c)
+        if not c.feasible:
+            self._currents_ctx(T, c)                    # raises the reference's error
+        return _kernel.losses(T, c.we, c.u_dc, c.psi2, c.id_env, *self._k_loss)
+
+    def _losses_py(self, T: float, c: _Ctx):
+        """Copper, iron and inverter loss in plain Python: the reference of bodies.pmsm_kernel.losses."""
         i_d, i_q = self._currents_ctx(T, c)
         we = c.we
         cu = copper_loss_W(i_d, i_q, self.Rs)

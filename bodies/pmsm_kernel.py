@@ -1,0 +1,134 @@
+"""The PMSM's per-sample operating point, compiled with numba, beside its plain-Python reference.
+
+The functions below are plain Python written on floats only: the same arithmetic, in the same
+order, as :meth:`bodies.pmsm.PMSM._ctx_uncached` and :meth:`bodies.pmsm.PMSM._losses_ctx`
+(speed context: envelope and flux limit; currents by MTPA Newton / field-weakening root;
+copper, iron and inverter losses). That reference is what ``bodies.pmsm`` runs when
+``HEVTWIN_PYTHON_PMSM=1`` is set or numba is missing; otherwise these functions are compiled at
+import (cache=True) and called once per context and once per torque (~1 us instead of ~10 us).
+``tests/test_pmsm_kernel.py`` checks compiled against the Python methods.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+SQRT3 = math.sqrt(3.0)
+_NEWTON_TOL = 1e-12
+_NEWTON_MAX = 60
+
+
+def ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam, psiA, psi_min, peak, idA):
+    """(we, psi2, t_max, id_env, feasible) of PMSM._ctx_uncached (inputs already checked)."""
+    we = abs(omega) * p
+    u_emf = modulation_max * u_dc / SQRT3 - Rs * i_max
+    psim = math.inf if we == 0.0 else max(u_emf, 0.0) / we
+    if psiA <= psim:
+        return we, psim * psim, peak, idA, True
+    psi2 = psim * psim
+    if psi_min > psim:
+        return we, psi2, 0.0, -i_max, False
+    I = i_max
+    a, b = lam / Ld, 1.0 / Ld - 1.0 / Lq
+    psid = (a - math.sqrt(a * a + 8.0 * b * b * psi2)) / (4.0 * b)
+    idv = (psid - lam) / Ld
+    iqv = math.sqrt(max(psi2 - psid * psid, 0.0)) / Lq
+    if idv * idv + iqv * iqv <= I * I:
+        return we, psi2, 1.5 * p * (lam * iqv + (Ld - Lq) * idv * iqv), idv, True
+    A = Ld * Ld - Lq * Lq
+    B = 2.0 * Ld * lam
+    C = lam * lam + Lq * Lq * I * I - psi2
+    sq = math.sqrt(max(B * B - 4.0 * A * C, 0.0))
+    r1 = (-B + sq) / (2.0 * A)
+    r2 = (-B - sq) / (2.0 * A)
+    # max over the roots <= idA, default -I (as the reference's generator)
+    have = False
+    x = -I
+    if r1 <= idA:
+        x = r1
+        have = True
+    if r2 <= idA and (not have or r2 > x):
+        x = r2
+    x = min(max(x, -I), idA)
+    iq = math.sqrt(max(I * I - x * x, 0.0))
+    return we, psi2, 1.5 * p * (lam * iq + (Ld - Lq) * x * iq), x, True
+
+
+def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_e,
+           V0, r_on, E_sw_ref, f_sw, I_ref, U_ref):
+    """(copper, iron, inverter) [W] of PMSM._losses_ctx at a feasible context."""
+    dL = Ld - Lq
+    Ks = T / (1.5 * p)
+    K = abs(Ks)
+    x = 0.0
+    if K > 0.0:
+        dq = Lq - Ld
+        s = K / c1 if c2 <= 0.0 else 2.0 * K / (c1 + math.sqrt(c1 * c1 + 4.0 * c2 * K))
+        tol = 1e-10 * i_max
+        for _ in range(_NEWTON_MAX):
+            x = (lam - math.sqrt(lam * lam + 8.0 * dq * dq * s * s)) / (4.0 * dq)
+            q = math.sqrt(max(s * s - x * x, 0.0))
+            g = lam + dL * x
+            step = (q * g - K) / math.hypot(dL * q, g)
+            s -= step
+            if abs(step) <= tol:
+                break
+        x = (lam - math.sqrt(lam * lam + 8.0 * dq * dq * s * s)) / (4.0 * dq)
+    iq = K / (lam + dL * x)
+    psid = Ld * x + lam
+    if psid * psid + (Lq * iq) ** 2 > psi2:
+        # _feasible_root of PMSM._currents_ctx, h_dh inlined
+        lo = min(id_env, x)
+        hi = x
+        tol_h = 1e-11 * psi2
+        tol_x = _NEWTON_TOL * i_max
+        xx = hi
+        for _ in range(_NEWTON_MAX):
+            g = lam + dL * xx
+            qq = K / g
+            pd = Ld * xx + lam
+            h = pd * pd + (Lq * qq) ** 2 - psi2
+            dh = 2.0 * Ld * pd - 2.0 * Lq * Lq * qq * qq * dL / g
+            if h > 0.0:
+                hi = xx
+            else:
+                lo = xx
+                if h >= -tol_h:
+                    break
+            if hi - lo <= tol_x:
+                break
+            step = h / dh if dh > 0.0 else 0.0
+            if 0.0 <= step < tol_x:
+                step = tol_x
+            xn = xx - step
+            if not (lo < xn < hi):
+                xn = 0.5 * (lo + hi)
+            xx = xn
+        x = lo
+        iq = K / (lam + dL * x)
+    i_q = iq if Ks >= 0.0 else -iq
+    i_d = x
+    cu = 1.5 * Rs * (i_d * i_d + i_q * i_q)
+    psi_sq = (Ld * i_d + lam) ** 2 + (Lq * i_q) ** 2
+    w = abs(we)
+    fe = (k_h * w + k_e * w * w) * psi_sq / (lam * lam)
+    i = abs(math.sqrt(i_d * i_d + i_q * i_q))
+    cond = 3.0 * (2.0 / math.pi * V0 * i + 0.5 * r_on * i * i)
+    sw = 3.0 * f_sw * E_sw_ref * (2.0 / math.pi) * (i / I_ref) * (u_dc / U_ref)
+    return cu, fe, cond + sw
+
+
+COMPILED = False
+if os.environ.get("HEVTWIN_PYTHON_PMSM", "") not in ("", "0"):
+    pass                                # the plain-Python methods of bodies.pmsm (reference)
+else:
+    try:
+        import numba as _numba
+        _F = "float64"
+        ctx = _numba.njit(f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))({', '.join([_F] * 13)})",
+                          cache=True)(ctx)
+        losses = _numba.njit(f"Tuple(({_F}, {_F}, {_F}))({', '.join([_F] * 21)})", cache=True)(losses)
+        COMPILED = True
+    except Exception as exc:  # pragma: no cover - no or unusable numba: the Python methods run
+        import warnings
+        warnings.warn(f"bodies.pmsm_kernel: numba unavailable ({exc}); PMSM operating points run interpreted")
