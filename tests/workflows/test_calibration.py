@@ -98,3 +98,15 @@ def test_ordering_violation():
     r = calibration.residuals(ach, {"A": {"j_max": 200.0}},
                               {"orderings": [{"run": "E", "among": ["A", "E"], "metric": "j_max", "extreme": "min"}]})
     assert r == [0.0, 0.0]
+
+
+def test_robust_cost():
+    """linear = sum of squares; soft_l1 ~ squares for small residuals, ~ 2·f·|r| for large ones."""
+    r = [0.01, -0.02, 0.5]
+    assert calibration.robust_cost(r) == pytest.approx(0.0001 + 0.0004 + 0.25)
+    small = calibration.robust_cost([0.001], "soft_l1", 0.1)
+    assert small == pytest.approx(1e-6, rel=1e-3)
+    big = calibration.robust_cost([5.0], "soft_l1", 0.1)
+    assert big == pytest.approx(2 * 0.1 * 5.0, rel=0.03) and big < 25.0
+    with pytest.raises(Exception, match="loss"):
+        calibration.robust_cost(r, "l3")

@@ -76,6 +76,28 @@ def ordering_violation(achieved: dict, o: dict) -> float:
     return max(0.0, (v - min(others)) / abs(v))
 
 
+LOSSES = ("linear", "soft_l1", "huber", "cauchy")
+
+
+def robust_cost(r, loss: str = "linear", f_scale: float = 1.0) -> float:
+    """The fit's cost of a residual vector: sum of r² for ``linear``; for the robust losses of
+    scipy's least_squares, f²·Σ rho((r/f)²) with the same rho, so one target the model cannot
+    reach (its residual far beyond ``f_scale``) weighs like an absolute, not a squared, error and
+    does not drag the parameters that the other targets pin."""
+    z = np.square(np.asarray(r, dtype=float) / f_scale)
+    if loss == "linear":
+        rho = z
+    elif loss == "soft_l1":
+        rho = 2.0 * (np.sqrt(1.0 + z) - 1.0)
+    elif loss == "huber":
+        rho = np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0)
+    elif loss == "cauchy":
+        rho = np.log1p(z)
+    else:
+        raise ScenarioError(f"calibration: [fit] loss {loss!r} is not one of {', '.join(LOSSES)}")
+    return float(f_scale ** 2 * np.sum(rho))
+
+
 def target_errors(achieved: dict, targets: dict) -> dict[str, float]:
     """{"<target>.<metric>": relative error} of the target metrics (None where the run gave none)."""
     out = {}
@@ -88,7 +110,9 @@ def target_errors(achieved: dict, targets: dict) -> dict[str, float]:
 
 
 class Objective:
-    def __init__(self, names, lo, hi, targets, pool, log, constraints=None, history_path: Path | None = None):
+    def __init__(self, names, lo, hi, targets, pool, log, constraints=None, history_path: Path | None = None,
+                 loss: str = "linear", f_scale: float = 1.0):
+        self.loss, self.f_scale = loss, f_scale
         self.names, self.lo, self.hi, self.targets = names, np.asarray(lo), np.asarray(hi), targets
         self.constraints = constraints or {}
         self.history_path = history_path
@@ -100,7 +124,7 @@ class Objective:
         return dict(zip(self.names, map(float, x)))
 
     def run_many(self, us: list[np.ndarray]) -> list[float]:
-        return [float(np.sum(np.square(r))) for r in self.residual_many(us)]
+        return [robust_cost(r, self.loss, self.f_scale) for r in self.residual_many(us)]
 
     def residual_many(self, us: list[np.ndarray]) -> list[np.ndarray]:
         """Residual vectors of many parameter points, all their target runs in one parallel batch."""
@@ -119,7 +143,7 @@ class Objective:
         out = []
         for u, ach in zip(us, per_point):
             r = np.asarray(residuals(ach, self.targets, self.constraints))
-            f = float(np.sum(np.square(r)))
+            f = robust_cost(r, self.loss, self.f_scale)
             self.history.append({"values": self.values(u), "achieved": ach, "objective": f})
             if self.history_path is not None:          # one JSON line per evaluation, as it finishes
                 with self.history_path.open("a") as fh:
@@ -187,7 +211,10 @@ def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start
         if history is not None:
             history.parent.mkdir(parents=True, exist_ok=True)
             log(f"evaluations logged to {history}")
-        obj = Objective(names, lo, hi, targets, pool, log, sp.get("constraints"), history)
+        fit = sp.get("fit", {})
+        loss, f_scale = str(fit.get("loss", "linear")), float(fit.get("f_scale", 1.0))
+        robust_cost([0.0], loss, f_scale)                # names a bad loss before any run
+        obj = Objective(names, lo, hi, targets, pool, log, sp.get("constraints"), history, loss, f_scale)
         if finish_from is not None:
             return _finish_record(path, sp, obj, _read_history(finish_from, names), fd_step, t0, write, log,
                                   f"best of {finish_from} (interrupted search)")
@@ -197,7 +224,7 @@ def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start
         log(f"calibrating {len(names)} parameters on {sum(len([m for m in t if m in ('j_max', 't_start')]) for t in targets.values())} "
             f"target numbers ({len(targets)} runs per evaluation): {n_start + 1} start points")
         r_start = obj.residual_many(start)
-        f_start = [float(np.sum(np.square(r))) for r in r_start]
+        f_start = [robust_cost(r, loss, f_scale) for r in r_start]
         k0 = int(np.argmin(f_start))
         memo = {"u": start[k0], "r": r_start[k0]}
 
@@ -210,8 +237,8 @@ def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start
             return obj.jacobian(u, fun(u), fd_step)
 
         log("trust-region least squares from the best start point")
-        res = least_squares(fun, start[k0], jac=jac, bounds=(0.0, 1.0), method="trf",
-                            max_nfev=maxfev, x_scale=1.0, xtol=1e-4, ftol=1e-5)
+        res = least_squares(fun, start[k0], jac=jac, bounds=(0.0, 1.0), method="trf", loss=loss,
+                            f_scale=f_scale, max_nfev=maxfev, x_scale=1.0, xtol=1e-4, ftol=1e-5)
         return _finish_record(path, sp, obj, obj.history, fd_step, t0, write, log,
                               f"Latin hypercube ({n_start}) + trust-region least squares (scipy, {res.nfev} steps)",
                               scipy_message=str(res.message))
@@ -305,6 +332,10 @@ def write_file(path: Path, sp: dict, values: dict, record: dict) -> None:
         out.append(f"lo = {_toml_value(float(p['lo']))}\nhi = {_toml_value(float(p['hi']))}\n")
         out.append(f"why = {json.dumps(p['why'])}\n")
         out.append(f"value = {_toml_value(float(values[name]))}   # fitted {record['date']}\n")
+    if sp.get("fit"):
+        out.append("\n[fit]\n")
+        for k, v in sp["fit"].items():
+            out.append(f"{k} = {_toml_value(v)}\n")
     if sp.get("constraints"):
         out.append("\n[constraints]\n")
         for k, v in sp["constraints"].items():
