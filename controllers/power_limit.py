@@ -1,6 +1,8 @@
 """Motor torque limitation by the torque envelopes and the battery power limits.
 
-Pure Python; no Exudyn. Runs in the ECU at every sample (1 kHz).
+No Exudyn. Runs in the ECU at every sample (1 kHz). With two PMSMs the search runs compiled
+(``controllers/power_limit_kernel.py``, numba, the same arithmetic); the plain-Python functions
+below are its reference, selected by ``HEVTWIN_PYTHON_ECU=1`` (and used for other motor objects).
 
 Power coupling through the gear set (docs/model.md §1, §7)
 -----------------------------------------------------
@@ -84,6 +86,10 @@ Which power is limited (``rule``)
 from __future__ import annotations
 
 import math
+
+import numpy as np
+
+from . import power_limit_kernel as _kernel
 
 I1_DEFAULT = -3.179     # docs/model.md §1: i1 = −r_R/r_S1
 I2_DEFAULT = 2.342      # docs/model.md §1: i2 = +r_R/r_S2
@@ -202,7 +208,61 @@ def limit_motor_torques(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V,
         raise ValueError("limit_motor_torques: tol_W must be positive")
     if rule not in RULES:
         raise ValueError(f"limit_motor_torques: rule {rule!r} is not one of {', '.join(RULES)}")
+    if _kernel.COMPILED:
+        r = _compiled(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
+                      i1, i2, tol_W, rule)
+        if r is not None:
+            return r
+    return _limit_motor_torques_py(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W,
+                                   discharge_max_W, i1, i2, tol_W, rule)
 
+
+_LIMIT_NAMES = (None, "discharge_limit", "charge_limit")
+
+
+def _motor_args(mg, omega, u_dc_V):
+    """(speed context [omega, we, psi2, id_env, t_max], loss parameters) of a PMSM for the compiled
+    search, or None (not a PMSM, or no operating point at this speed: the reference runs)."""
+    k = getattr(mg, "_k_loss", None)
+    if k is None or getattr(mg, "_ctx", None) is None:
+        return None
+    c = mg._ctx(omega, u_dc_V)
+    if not c.feasible:
+        return None
+    ka = mg.__dict__.get("_k_loss_array")
+    if ka is None:
+        ka = mg._k_loss_array = np.array(k, dtype=float)
+    return np.array((c.omega, c.we, c.psi2, c.id_env, c.t_max)), ka
+
+
+def _compiled(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
+              i1, i2, tol_W, rule):
+    """limit_motor_torques through controllers.power_limit_kernel.limit (same result and ``info``)."""
+    a1 = _motor_args(mg1, omega1, u_dc_V)
+    a2 = _motor_args(mg2, omega2, u_dc_V) if a1 is not None else None
+    if a2 is None:
+        return None
+    per = rule == "per_motor"
+    o = _kernel.limit(float(T1_cmd), float(T2_cmd), a1[0], a1[1], a2[0], a2[1], float(u_dc_V),
+                      float(charge_max_W), float(discharge_max_W), float(i1), float(i2), float(tol_W), per)
+    T1, T2, P1, P2, D0, C0, shift, scale, feas, evals, lim, pm1, pm2, env1, env2 = o.tolist()
+    per_motor = [f"mg{k}_{_LIMIT_NAMES[int(a)]}" for k, a in ((1, pm1), (2, pm2)) if a]
+    constraints = per_motor + [n for n, e in (("mg1_envelope", env1), ("mg2_envelope", env2)) if e]
+    if lim:
+        constraints.insert(0, _LIMIT_NAMES[int(lim)])
+    info = {"active": constraints[0] if constraints else None, "constraints": tuple(constraints),
+            "P_W": P1 + P2, "P1_W": P1, "P2_W": P2,
+            "ring_torque_Nm": ring_torque_Nm(T1, T2, i1, i2), "carrier_torque_Nm": carrier_torque_Nm(T1, T2, i1, i2),
+            "ring_torque_cmd_Nm": D0, "carrier_torque_cmd_Nm": C0,
+            "shift": shift, "scale": scale, "feasible": feas != 0.0, "evaluations": int(evals),
+            "per_motor": tuple(per_motor)}
+    return T1, T2, info
+
+
+def _limit_motor_torques_py(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
+                            i1, i2, tol_W, rule):
+    """limit_motor_torques in plain Python: the reference of controllers.power_limit_kernel.limit
+    (``HEVTWIN_PYTHON_ECU=1``), and the path for motors that are not PMSMs."""
     t1m, p1f = _at_speed(mg1, omega1, u_dc_V)
     t2m, p2f = _at_speed(mg2, omega2, u_dc_V)
     constraints = []
