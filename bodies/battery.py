@@ -207,7 +207,8 @@ class Battery:
     @property
     def voltage_V(self) -> float:
         """Present terminal voltage [V]: E_b(SOC, T) − I·R_b with the last step's current."""
-        return self.ocv_V() - self.current_A * self.resistance_ohm()
+        e, r = self._e_r(self._soc, self._temp)
+        return e - self.current_A * r
 
     # ------------------------------------------------------------- tables
     def _args(self, soc_pct, temperature_C):
@@ -261,7 +262,11 @@ class Battery:
     def power_limits_W(self):
         """(charge_max_W, discharge_max_W), positive magnitudes, at the present SOC/T;
         a constructor override replaces the corresponding map value."""
-        c, d = self.map_power_limits_W()
+        key = (self._soc, self._temp)
+        if key == getattr(self, "_lim_key", None):              # the cache of map_power_limits_W
+            c, d = self._lim_val
+        else:
+            c, d = self.map_power_limits_W()
         if self.charge_limit_kW is not None:
             c = 1e3 * self.charge_limit_kW
         if self.discharge_limit_kW is not None:
@@ -319,7 +324,7 @@ class Battery:
         P = float(P_W)
         if not math.isfinite(P):
             raise ValueError(f"battery: P_W must be finite, got {P_W!r}")
-        E, R = self.ocv_V(), self.resistance_ohm()
+        E, R = self._e_r(self._soc, self._temp)
         i = terminal_current_A(P, E, R)
         soc_new = self._soc - 100.0 * i * dt / (3600.0 * self.capacity_Ah)
         if not 0.0 <= soc_new <= 100.0:

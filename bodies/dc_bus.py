@@ -13,6 +13,22 @@ previous sample (a one-sample lag that removes the algebraic loop).
 """
 from __future__ import annotations
 
+import math
+
+
+def _operating_point(mg, torque_Nm, omega_rad_s, u_dc_V):
+    """(torque saturated to the envelope, electrical power [W]) of a motor: ``mg.saturate`` then
+    ``mg.electrical_power_W`` -- for a :class:`bodies.pmsm.PMSM` on one speed context (the same
+    arithmetic without the repeated argument checks and look-ups)."""
+    ctx = getattr(mg, "_ctx", None)
+    if ctx is None or not math.isfinite(torque_Nm):
+        t = mg.saturate(torque_Nm, omega_rad_s, u_dc_V)
+        return t, mg.electrical_power_W(t, omega_rad_s, u_dc_V)
+    c = ctx(omega_rad_s, u_dc_V)
+    tm = c.t_max
+    t = min(max(float(torque_Nm), -tm), tm)
+    return t, mg._power_ctx(t, c)
+
 
 class DcBus:
     def __init__(self, battery, mg1, mg2):
@@ -28,10 +44,8 @@ class DcBus:
 
     def sample(self, dt_s: float, t1_Nm: float, w1_rad_s: float, t2_Nm: float, w2_rad_s: float) -> dict:
         u = self.battery.voltage_V
-        t1 = self.mg1.saturate(t1_Nm, w1_rad_s, u)
-        t2 = self.mg2.saturate(t2_Nm, w2_rad_s, u)
-        p1 = self.mg1.electrical_power_W(t1, w1_rad_s, u)
-        p2 = self.mg2.electrical_power_W(t2, w2_rad_s, u)
+        t1, p1 = _operating_point(self.mg1, t1_Nm, w1_rad_s, u)
+        t2, p2 = _operating_point(self.mg2, t2_Nm, w2_rad_s, u)
         p_mech = t1 * w1_rad_s + t2 * w2_rad_s
         p_bus = p1 + p2
         p_loss = p_bus - p_mech

@@ -79,6 +79,10 @@ class ECU:
         self.t_fire_s: float | None = None
         self.w_e_filtered: float | None = None
         self.limited_by: str | None = None
+        # per-sample constants: the motors' torque-lag decay over one sample, the speed-filter gain
+        self._decay = (math.exp(-ts / mg1.torque_lag_s), math.exp(-ts / mg2.torque_lag_s))
+        self._k_speed = ts / (cfg.speed_filter_s + ts)
+        self._per_motor = cfg.limit_rule == "per_motor"
 
     # --- one sample -----------------------------------------------------------------------------
     def sample(self, t_s: float, w_e: float, w_mg1: float, w_mg2: float, w_wh: float,
@@ -89,13 +93,12 @@ class ECU:
         a_e, a_1, a_2, a_wh = (self.d_e.update(w_e), self.d_1.update(w_mg1),
                                self.d_2.update(w_mg2), self.d_wh.update(w_wh))
         # the motors' torque response to the last command (first-order lag model)
-        self.t_est = tuple(
-            tc + (te - tc) * math.exp(-cfg.sample_time_s / m.torque_lag_s)
-            for tc, te, m in zip(self.t_cmd, self.t_est, (self.mg1, self.mg2)))
+        (c1, c2), (e1, e2), (d1, d2) = self.t_cmd, self.t_est, self._decay
+        self.t_est = (c1 + (e1 - c1) * d1, c2 + (e2 - c2) * d2)
         # the ignition decision uses a low-passed crank speed: the raw speed swings with every
         # compression pulse, and a threshold on it would fire on a ripple peak
-        k = cfg.sample_time_s / (cfg.speed_filter_s + cfg.sample_time_s)
-        self.w_e_filtered = w_e if self.w_e_filtered is None else self.w_e_filtered + k * (w_e - self.w_e_filtered)
+        wf = self.w_e_filtered
+        self.w_e_filtered = w_e if wf is None else wf + self._k_speed * (w_e - wf)
         stage = self.seq.update(t_s, p_b1_Pa, self.w_e_filtered)
         if stage == ECVT and not self.fired:
             self.fired, self.t_fire_s = True, t_s
@@ -139,23 +142,23 @@ class ECU:
         point violates a limit, it is limited (rule of ``limit_torques``) and the commands are
         chosen so the lagged torques arrive exactly there (deadbeat on the known lag)."""
         ts = self.cfg.sample_time_s
-        mg = (self.mg1, self.mg2)
-        cmd = [saturate(t, m.max_torque_Nm(w, u_dc_V)) for t, m, w in zip((t1, t2), mg, (w1, w2))]
-        why = "mg1_envelope" if cmd[0] != t1 else ("mg2_envelope" if cmd[1] != t2 else None)
-        decay = [math.exp(-ts / m.torque_lag_s) for m in mg]
-        pred = [c + (e - c) * d for c, e, d in zip(cmd, self.t_est, decay)]
-        w_next = (w1 + a1 * ts, w2 + a2 * ts)
+        mg1, mg2 = self.mg1, self.mg2
+        m1, m2 = mg1.max_torque_Nm(w1, u_dc_V), mg2.max_torque_Nm(w2, u_dc_V)
+        c1, c2 = max(-m1, min(m1, t1)), max(-m2, min(m2, t2))          # saturate
+        why = "mg1_envelope" if c1 != t1 else ("mg2_envelope" if c2 != t2 else None)
+        (d1, d2), (e1, e2) = self._decay, self.t_est
+        p1, p2 = c1 + (e1 - c1) * d1, c2 + (e2 - c2) * d2
+        wn1, wn2 = w1 + a1 * ts, w2 + a2 * ts
         limits = self.power_limits_W()
-        if p_bus_W is not None and far_inside(p_bus_W, pred, w_next, self.t_est, (w1, w2), limits,
-                                              each=self.cfg.limit_rule == "per_motor"):
-            return cmd[0], cmd[1], why
-        l1, l2, active = self.limit_torques(pred[0], pred[1], w_next[0], w_next[1], self.mg1, self.mg2,
-                                            u_dc_V, *limits)
+        if p_bus_W is not None and far_inside(p_bus_W, (p1, p2), (wn1, wn2), self.t_est, (w1, w2), limits,
+                                              each=self._per_motor):
+            return c1, c2, why
+        l1, l2, active = self.limit_torques(p1, p2, wn1, wn2, mg1, mg2, u_dc_V, *limits)
         if active is not None and active.endswith(("charge_limit", "discharge_limit")):
-            cmd = [saturate((l - e * d) / (1.0 - d), m.max_torque_Nm(w, u_dc_V))
-                   for l, e, d, m, w in zip((l1, l2), self.t_est, decay, mg, (w1, w2))]
+            c1 = saturate((l1 - e1 * d1) / (1.0 - d1), m1)
+            c2 = saturate((l2 - e2 * d2) / (1.0 - d2), m2)
             why = active
-        return cmd[0], cmd[1], why
+        return c1, c2, why
 
     def _rate_limit(self, t1: float, t2: float) -> tuple[float, float]:
         r = self.cfg.torque_rate_limit_Nm_s
@@ -174,12 +177,14 @@ def far_inside(p_meas_W, t_next, w_next, t_now, w_now, limits, margin=0.8, slack
     a torque change, against 80 % of each limit. With ``each`` (the per-motor rule) every
     motor's own predicted power, its mechanical power with 30 % for losses plus the slack,
     must also lie inside 80 % of both limits."""
-    dp = abs(sum(t * w for t, w in zip(t_next, w_next)) - sum(t * w for t, w in zip(t_now, w_now)))
+    (tn1, tn2), (wn1, wn2), (t1, t2), (w1, w2) = t_next, w_next, t_now, w_now
+    dp = abs((tn1 * wn1 + tn2 * wn2) - (t1 * w1 + t2 * w2))
     bound = 2.0 * dp + slack_W
     charge_max, discharge_max = limits
-    if each and any(1.3 * abs(t * w) + slack_W >= margin * min(charge_max, discharge_max)
-                    for t, w in zip(t_next, w_next)):
-        return False
+    if each:
+        lim = margin * min(charge_max, discharge_max)
+        if 1.3 * abs(tn1 * wn1) + slack_W >= lim or 1.3 * abs(tn2 * wn2) + slack_W >= lim:
+            return False
     return p_meas_W + bound < margin * discharge_max and p_meas_W - bound > -margin * charge_max
 
 
