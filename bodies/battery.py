@@ -1,7 +1,9 @@
 """Traction battery: internal-resistance model with SOC/temperature tables and
 charge/discharge power limits.
 
-Pure Python/numpy; no Exudyn. Data: ``scenarios/data/battery.toml``.
+No Exudyn. Data: ``scenarios/data/battery.toml``. The per-sample table point (E_b, R_b and the
+map limits at one SOC/T) runs compiled (``bodies/battery_kernel.py``, numba); the pure functions
+below are its reference (``HEVTWIN_PYTHON_ECU=1``).
 
 Conventions
 -----------
@@ -31,6 +33,9 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 
+import numpy as np
+
+from . import battery_kernel as _kernel
 from . import checks
 
 # --------------------------------------------------------------------------------------
@@ -177,6 +182,14 @@ class Battery:
         self._derate_S_dis = _curve(lim["derate_soc_pct"], _get(lim, "derate_soc_discharge", "limits."),
                                     "limits.derate_soc_pct", "limits.derate_soc_discharge")
         self._solve_reference_currents(lim)
+        # arguments of the compiled table point (bodies.battery_kernel.point) after (SOC, T)
+        arr = np.asarray
+        self._k_point = None if not _kernel.COMPILED else (
+            arr(self._temp_axis, float), arr(self._soc_axis, float), arr(self._ocv, float), arr(self._res, float),
+            float(self.series_cells), float(self.connection_resistance_ohm),
+            *(arr(v, float) for v in (*self._derate_T_chg, *self._derate_T_dis, *self._derate_S_chg,
+                                      *self._derate_S_dis)),
+            self.U_max_V, self.U_min_V, self.I_charge_ref_A, self.I_discharge_ref_A)
 
         self.charge_limit_kW = None if charge_limit_kW is None else _number(
             charge_limit_kW, "charge_limit_kW", lo=0.0)
@@ -220,6 +233,12 @@ class Battery:
         """(E_b, R_b) at (SOC, T); the last lookup is cached (the ECU asks several times per sample)."""
         key = (s, t)
         if key != getattr(self, "_er_key", None):
+            k = getattr(self, "_k_point", None)
+            if k is not None:               # compiled: E_b, R_b and both map limits in one call
+                e, r, c, d = _kernel.point(float(s), float(t), *k)
+                self._er_key, self._er_val = key, (e, r)
+                self._lim_key, self._lim_val = key, (c, d)
+                return self._er_val
             e = self.series_cells * bilinear(self._temp_axis, self._soc_axis, self._ocv, t, s)
             r = self.series_cells * 1e-3 * bilinear(self._temp_axis, self._soc_axis, self._res, t, s) \
                 + self.connection_resistance_ohm
@@ -250,6 +269,8 @@ class Battery:
         cached (asked twice per ECU sample at the same SOC/T)."""
         s, t = self._args(soc_pct, temperature_C)
         key = (s, t)
+        if key != getattr(self, "_lim_key", None) and getattr(self, "_k_point", None) is not None:
+            self._e_r(s, t)                 # the compiled point fills both caches
         if key != getattr(self, "_lim_key", None):
             self._lim_key, self._lim_val = key, self._map_power_limits_W(s, t)
         return self._lim_val
@@ -263,6 +284,8 @@ class Battery:
         """(charge_max_W, discharge_max_W), positive magnitudes, at the present SOC/T;
         a constructor override replaces the corresponding map value."""
         key = (self._soc, self._temp)
+        if key != getattr(self, "_lim_key", None) and getattr(self, "_k_point", None) is not None:
+            self._e_r(*key)                 # the compiled point fills both caches
         if key == getattr(self, "_lim_key", None):              # the cache of map_power_limits_W
             c, d = self._lim_val
         else:
