@@ -40,6 +40,9 @@ class MeanEngine:
         """Map torque of the unfired engine (friction + pumping), against the rotation; the same
         polynomial the plant applies, vectorised."""
         a0, a1, a2 = self._coef
+        if type(omega_rad_s) is float:      # the ECU's per-sample call: the same arithmetic on a float
+            w = omega_rad_s
+            return -(a0 + a1 * abs(w) + a2 * w * w) * float(np.tanh(w / self._band))
         w = np.asarray(omega_rad_s, dtype=float)
         return -(a0 + a1 * np.abs(w) + a2 * w * w) * np.tanh(w / self._band)
 

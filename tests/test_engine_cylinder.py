@@ -252,6 +252,17 @@ def test_mean_motoring_torque_map():
         cold.mean_motoring_torque_Nm(1500 * RPM), rel=1e-3)
 
 
+def test_scalar_motoring_torque_is_the_vectorised_one_exactly():
+    """The ECU's per-sample scalar path (Python floats) and the numpy path agree bit for bit."""
+    eng = make(coolant_temp_C=25.0)
+    rng = np.random.default_rng(5)
+    w = np.concatenate([rng.uniform(-800.0, 800.0, 4000), rng.uniform(-3.0, 3.0, 1000),
+                        [0.0, 1e-9, -1e-9, 2000.0, -2000.0]])
+    vec = eng.mean_motoring_torque_Nm(w)
+    assert all(eng.mean_motoring_torque_Nm(float(x)) == v for x, v in zip(w, vec))
+    assert eng._friction_scalar(123.4) == float(eng._friction_direct(123.4))
+
+
 def test_friction_comes_from_the_shared_helper():
     eng = make(coolant_temp_C=25.0)
     e = datafile.load("engine")

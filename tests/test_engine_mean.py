@@ -16,6 +16,9 @@ def test_polynomial_matches_the_laws(coolant, manifold):
         * ef.smooth_sign(w, ENG["friction"]["zero_speed_band_rad_s"])
     np.testing.assert_allclose(-e.mean_motoring_torque_Nm(w), law, rtol=1e-12)
     np.testing.assert_allclose([e._motoring(x) for x in w], e.mean_motoring_torque_Nm(w), rtol=1e-12)
+    # the ECU's scalar path is the vectorised one bit for bit
+    ws = np.concatenate([w, -w, [0.0, 1e-9, 3000.0]])
+    assert all(e.mean_motoring_torque_Nm(float(x)) == v for x, v in zip(ws, e.mean_motoring_torque_Nm(ws)))
 
 
 def test_colder_engine_resists_more():

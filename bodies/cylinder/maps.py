@@ -5,9 +5,12 @@ model itself by constant-speed runs and memoised per exact parameter set in a mo
 from __future__ import annotations
 
 import copy
+import math
 from collections import OrderedDict
 
 import numpy as np
+
+from bodies import engine_friction as ef
 
 
 # (17 entries per parameter set).
@@ -105,6 +108,21 @@ class MotoringMaps:
                 gains[i, j] = self._steady_mean(w, q) - motored
         self._heat_map = (speeds, self._eff_heats_J.copy(), gains)
 
+    def _friction_scalar(self, w_abs: float) -> float:
+        """_friction_direct at one |w| >= 0 on Python floats (the same operations in the same order
+        as engine_friction.friction_torque_Nm · smooth_sign; tests/test_engine_cylinder.py checks
+        that they agree exactly)."""
+        k = self.__dict__.get("_fr_scalar_k")
+        if k is None:
+            fric = self.engine["friction"]
+            k = self._fr_scalar_k = (fric["c0_kPa"], fric["c1_kPa_per_krpm"], fric["c2_kPa_per_krpm2"],
+                                     float(ef.viscosity_factor(self.coolant_temp_C, fric)),
+                                     self.engine["displacement_m3"])
+        c0, c1, c2, vf, disp = k
+        n = w_abs * ef.RPM_PER_RAD_S / 1000.0
+        fmep = c0 + c1 * n + c2 * (n * n)
+        return float(fmep * vf * 1e3 * disp / (4.0 * math.pi) * np.tanh(w_abs / self.friction_band_rad_s))
+
     def mean_motoring_torque_Nm(self, omega_rad_s):
         """Cycle-mean motored T_ERT [N·m] at constant speed (friction included; < 0 for w > 0).
 
@@ -116,6 +134,11 @@ class MotoringMaps:
         """
         if self._motoring_map is None:
             self._build_motoring_map()
+        if type(omega_rad_s) is float:      # the ECU's per-sample call: the same arithmetic on a float
+            a = abs(omega_rad_s)
+            sg = (omega_rad_s > 0.0) - (omega_rad_s < 0.0)           # np.sign
+            speeds, gas = self._motoring_map
+            return float(sg * np.interp(a, speeds, gas) - self._friction_scalar(a) * sg)
         w = np.asarray(omega_rad_s, dtype=float)
         speeds, gas = self._motoring_map
         out = (np.sign(w) * np.interp(np.abs(w), speeds, gas)
