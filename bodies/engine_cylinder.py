@@ -206,6 +206,20 @@ class CylinderEngine(EngineData, MotoringMaps):
         self._theta = th1
         return T
 
+    def step_float(self, theta_rad: float, omega_rad_s: float, dt_s: float) -> float:
+        """:meth:`step` for Python-float inputs and alpha = 0 (the driveline's once-per-solver-step
+        call): the same checks and kernel call, without the conversions (bit-identical)."""
+        if not (dt_s >= 0.0 and abs(omega_rad_s) < 1e5 and abs(theta_rad) < 1e12):
+            return self.step(theta_rad, omega_rad_s, dt_s)          # raises the ValueError
+        th1 = theta_rad + omega_rad_s * dt_s
+        t = self._time + dt_s
+        T = _advance(self._st, self._kc, th1, omega_rad_s, dt_s, 0.0, t, self.fired)
+        if T != T:
+            T = self._advance_again(th1, omega_rad_s, dt_s, 0.0, t)
+        self._time = t
+        self._theta = th1
+        return T
+
     def _advance_again(self, th1, omega, dt, alpha, t) -> float:
         """The rare outcomes of _advance: a combustion starts (size its heat here, then step),
         the speed is beyond the friction table (friction computed directly), or a NaN torque."""

@@ -646,3 +646,21 @@ def test_initial_crank_angle_covers_the_whole_four_stroke_cycle():
     assert da["peak_pressure_Pa"][0] > 1.5 * da["peak_pressure_Pa"][3]              # 1 compresses, 4 exhausts
     with pytest.raises(ValueError, match="initial_crank_angle_deg"):
         make(initial_crank_angle_deg=720.5)
+
+
+def test_step_float_is_step_bit_for_bit():
+    """The driveline's float fast path (step_float) takes the same steps as step, fired or not."""
+    a, b = make(), make()
+    th, w, h = 0.0, 30.0, 5e-5
+    for i in range(6000):
+        if i == 2000:
+            a.fire(40.0)
+            b.fire(40.0)
+        w += 0.05
+        Ta, Tb = a.step(th, w, h), b.step_float(th, w, h)
+        assert Ta == Tb or (Ta != Ta and Tb != Tb)
+        th = a._theta
+        assert b._theta == th and a._time == b._time
+    assert a.n_combustions == b.n_combustions
+    with pytest.raises(ValueError):
+        b.step_float(0.0, 1e6, h)

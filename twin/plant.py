@@ -245,6 +245,39 @@ class ExudynPlant:
         self.engine_ripple.set(t, h, t_start, self._engine_t_end)
         self.engine_torque_Nm = self._engine_t_end
 
+    def engine_load_updater(self):
+        """:meth:`update_engine_load` specialised to this plant's engine, with the bound methods,
+        node index and variable names looked up once (the pre-step calls it every solver step;
+        the same operations in the same order, bit-identical)."""
+        mbs, n = self.mbs, self.nodes[INDEX["engine"]]
+        engine = self.engine
+        if self.engine_ripple is None:
+            torque_at, set_load, ld = engine.torque_at, mbs.SetLoadParameter, self.loads["engine"]
+
+            def update_mean(t: float, h: float, w_e: float) -> None:
+                T = self.engine_torque_Nm = torque_at(t + 0.5 * h, w_e)
+                set_load(ld, "load", T)
+            return update_mean
+        get_node, step = mbs.GetNodeOutput, getattr(engine, "step_float", engine.step)
+        ripple, var_set = self.engine_ripple, exu.symbolic.variables.Set
+        pre = ripple.prefix
+        k_t0, k_h, k_T0, k_T1 = pre + "t0", pre + "h", pre + "T0", pre + "T1"
+
+        def update_ripple(t: float, h: float, w_e: float) -> None:
+            th = get_node(n, _POS)
+            t_start = self._engine_t_end
+            if t_start is None:
+                t_start = engine.torque(th, w_e)
+            T = self._engine_t_end = self.engine_torque_Nm = step(th, w_e, h)
+            # LinearInStep.set inlined
+            var_set(k_t0, t)
+            if h != ripple._h:
+                ripple._h = h
+                var_set(k_h, h)
+            var_set(k_T0, t_start)
+            var_set(k_T1, T)
+        return update_ripple
+
     def release(self) -> None:
         """Drop the user functions and the system: they refer back to Python objects that refer
         to this system (a cycle through C++ that the garbage collector cannot break)."""

@@ -117,6 +117,7 @@ LOG_KEYS = ("t", "stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "b1_pressure
             "soc_pct", "P_charge_limit_W", "P_discharge_limit_W")
 ECU_KEYS = ("stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "alpha_e_des", "t_eng_used", "alpha_e_meas")
 MEASURED = ("engine", "mg1", "mg2", "vehicle", "carrier", "ring")
+_VEL = exu.OutputVariableType.Coordinates_t
 
 
 def _solver(integrator: str):
@@ -198,6 +199,7 @@ class Simulation:
         self.elec: dict = {}
         self.ecu_out: dict = {}
 
+        self._bind_pre_step()
         mbs.SetPreStepUserFunction(self._guarded_pre_step)
         mbs.Assemble()
         ss = self.ss = exu.SimulationSettings()
@@ -342,28 +344,45 @@ class Simulation:
 
     # --- one solver step ------------------------------------------------------------------------
     def _pre_step(self, mbs_, t):
-        state, plant, h = self.state, self.plant, self.h
+        # hot path (every solver step): bound methods, node index and objects looked up once in
+        # _bind_pre_step; the same operations in the same order as the plain version
+        # (plant.update_brake, plant.speed, plant.update_engine_load), bit-identical
+        state, h = self.state, self.h
         state["t"] = t
         if self._jac_restore is not None:
             self.solver.conv.jacobianUpdateRequested = self._jac_restore
             self._jac_restore = None
         if self._chunk_end is not None and t + 1.5 * h > self._chunk_end:
             self._sensor_clock = self.solver.output.lastSensorsWritten     # before the call's last step
-        plant.update_brake(t)
-        w_e = plant.speed("engine")
+        bp = self._b1_pressure
+        if abs(bp.value - bp.cmd) < 1.0:       # settled: HydraulicPressure.advance only keeps the time
+            bp.t = t
+        else:
+            self._update_brake(t)
+        w_e = self._get_node(self._n_engine, _VEL)
         if not abs(w_e) < 1e4:         # also catches NaN: stop before the engine model sees it
             state["stop"] = f"run diverged at t = {t:.4f} s (engine speed {w_e:.3g} rad/s)"
             return False
-        plant.update_engine_load(t, h, w_e)
+        self._update_engine_load(t, h, w_e)
         if t + 0.5 * h < state["next"]:      # not yet this ECU sample (half a step of slack)
             return True
         return self._ecu_sample(t)
+
+    def _bind_pre_step(self) -> None:
+        plant = self.plant
+        self._b1_pressure = plant.b1_pressure
+        self._update_brake = plant.update_brake
+        self._get_node = plant.mbs.GetNodeOutput
+        self._n_engine = plant.nodes[INDEX["engine"]]
+        self._update_engine_load = plant.engine_load_updater()
+        self._measured = tuple((name, plant.nodes[INDEX[name]]) for name in MEASURED)
 
     def _ecu_sample(self, t):
         state, plant, ts, log, engine = self.state, self.plant, self.ts, self.log, self.engine
         state["next"] += ts
         plant.update_road_load()     # aero + rolling: changes < 0.1 % per ms, refreshed at 1 kHz
-        w = {n: plant.speed(n) for n in MEASURED}
+        get_node = self._get_node
+        w = {name: get_node(n, _VEL) for name, n in self._measured}
         for name, val in w.items():
             if not math.isfinite(val):
                 state["stop"] = f"state went non-finite at t = {t:.4f} s ({name} speed = {val})"
