@@ -220,6 +220,24 @@ class CylinderEngine(EngineData, MotoringMaps):
         self._theta = th1
         return T
 
+    def float_stepper(self):
+        """:meth:`step_float` as a closure with the kernel and this engine bound (the driveline
+        calls it once per solver step: one Python frame and the attribute look-ups fewer)."""
+        advance, again, eng, step = _advance, self._advance_again, self, self.step
+
+        def step_float(theta_rad: float, omega_rad_s: float, dt_s: float) -> float:
+            if not (dt_s >= 0.0 and abs(omega_rad_s) < 1e5 and abs(theta_rad) < 1e12):
+                return step(theta_rad, omega_rad_s, dt_s)          # raises the ValueError
+            th1 = theta_rad + omega_rad_s * dt_s
+            t = eng._time + dt_s
+            T = advance(eng._st, eng._kc, th1, omega_rad_s, dt_s, 0.0, t, eng.fired)
+            if T != T:
+                T = again(th1, omega_rad_s, dt_s, 0.0, t)
+            eng._time = t
+            eng._theta = th1
+            return T
+        return step_float
+
     def _advance_again(self, th1, omega, dt, alpha, t) -> float:
         """The rare outcomes of _advance: a combustion starts (size its heat here, then step),
         the speed is beyond the friction table (friction computed directly), or a NaN torque."""

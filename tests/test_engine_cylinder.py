@@ -650,17 +650,23 @@ def test_initial_crank_angle_covers_the_whole_four_stroke_cycle():
 
 def test_step_float_is_step_bit_for_bit():
     """The driveline's float fast path (step_float) takes the same steps as step, fired or not."""
-    a, b = make(), make()
+    a, b, c = make(), make(), make()
+    fast = c.float_stepper()
     th, w, h = 0.0, 30.0, 5e-5
     for i in range(6000):
         if i == 2000:
             a.fire(40.0)
             b.fire(40.0)
+            c.fire(40.0)
         w += 0.05
-        Ta, Tb = a.step(th, w, h), b.step_float(th, w, h)
-        assert Ta == Tb or (Ta != Ta and Tb != Tb)
+        Ta, Tb, Tc = a.step(th, w, h), b.step_float(th, w, h), fast(th, w, h)
+        assert (Ta == Tb == Tc) or (Ta != Ta and Tb != Tb and Tc != Tc)
+        assert c._theta == a._theta and c._time == a._time
         th = a._theta
         assert b._theta == th and a._time == b._time
-    assert a.n_combustions == b.n_combustions
+    assert a.n_combustions == b.n_combustions == c.n_combustions > 0
+    assert np.array_equal(a._st, b._st, equal_nan=True) and np.array_equal(a._st, c._st, equal_nan=True)
     with pytest.raises(ValueError):
         b.step_float(0.0, 1e6, h)
+    with pytest.raises(ValueError):
+        fast(0.0, 1e6, h)

@@ -258,7 +258,8 @@ class ExudynPlant:
                 T = self.engine_torque_Nm = torque_at(t + 0.5 * h, w_e)
                 set_load(ld, "load", T)
             return update_mean
-        get_node, step = mbs.GetNodeOutput, getattr(engine, "step_float", engine.step)
+        get_node = mbs.GetNodeOutput
+        step = engine.float_stepper() if hasattr(engine, "float_stepper") else engine.step
         ripple, var_set = self.engine_ripple, exu.symbolic.variables.Set
         pre = ripple.prefix
         k_t0, k_h, k_T0, k_T1 = pre + "t0", pre + "h", pre + "T0", pre + "T1"

@@ -343,31 +343,6 @@ class Simulation:
         raise SimulationError(message)
 
     # --- one solver step ------------------------------------------------------------------------
-    def _pre_step(self, mbs_, t):
-        # hot path (every solver step): bound methods, node index and objects looked up once in
-        # _bind_pre_step; the same operations in the same order as the plain version
-        # (plant.update_brake, plant.speed, plant.update_engine_load), bit-identical
-        state, h = self.state, self.h
-        state["t"] = t
-        if self._jac_restore is not None:
-            self.solver.conv.jacobianUpdateRequested = self._jac_restore
-            self._jac_restore = None
-        if self._chunk_end is not None and t + 1.5 * h > self._chunk_end:
-            self._sensor_clock = self.solver.output.lastSensorsWritten     # before the call's last step
-        bp = self._b1_pressure
-        if abs(bp.value - bp.cmd) < 1.0:       # settled: HydraulicPressure.advance only keeps the time
-            bp.t = t
-        else:
-            self._update_brake(t)
-        w_e = self._get_node(self._n_engine, _VEL)
-        if not abs(w_e) < 1e4:         # also catches NaN: stop before the engine model sees it
-            state["stop"] = f"run diverged at t = {t:.4f} s (engine speed {w_e:.3g} rad/s)"
-            return False
-        self._update_engine_load(t, h, w_e)
-        if t + 0.5 * h < state["next"]:      # not yet this ECU sample (half a step of slack)
-            return True
-        return self._ecu_sample(t)
-
     def _bind_pre_step(self) -> None:
         plant = self.plant
         self._b1_pressure = plant.b1_pressure
@@ -430,8 +405,31 @@ class Simulation:
         return True
 
     def _guarded_pre_step(self, mbs_, t):
+        """The pre-step (every solver step), guarded: a component model refusing its inputs stops
+        the run cleanly. Hot path: bound methods, node index and objects looked up once in
+        _bind_pre_step; the same operations in the same order as plant.update_brake,
+        plant.speed and plant.update_engine_load (bit-identical)."""
         try:
-            return self._pre_step(mbs_, t)
+            state, h = self.state, self.h
+            state["t"] = t
+            if self._jac_restore is not None:
+                self.solver.conv.jacobianUpdateRequested = self._jac_restore
+                self._jac_restore = None
+            if self._chunk_end is not None and t + 1.5 * h > self._chunk_end:
+                self._sensor_clock = self.solver.output.lastSensorsWritten     # before the call's last step
+            bp = self._b1_pressure
+            if abs(bp.value - bp.cmd) < 1.0:       # settled: HydraulicPressure.advance only keeps the time
+                bp.t = t
+            else:
+                self._update_brake(t)
+            w_e = self._get_node(self._n_engine, _VEL)
+            if not abs(w_e) < 1e4:         # also catches NaN: stop before the engine model sees it
+                state["stop"] = f"run diverged at t = {t:.4f} s (engine speed {w_e:.3g} rad/s)"
+                return False
+            self._update_engine_load(t, h, w_e)
+            if t + 0.5 * h < state["next"]:      # not yet this ECU sample (half a step of slack)
+                return True
+            return self._ecu_sample(t)
         except Exception as exc:        # a component model refused its inputs: stop cleanly
             self.state["stop"] = f"run failed at t = {t:.4f} s: {type(exc).__name__}: {exc}"
             return False
