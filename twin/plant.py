@@ -104,6 +104,29 @@ class LinearInStep:
         return sym
 
 
+class StepConstant:
+    """A torque constant over the present solver step, as an Exudyn symbolic load function of
+    one variable that the pre-step sets (cheaper than SetLoadParameter's keyword dispatch)."""
+
+    _count = 0
+
+    def __init__(self, initial_Nm: float = 0.0):
+        StepConstant._count += 1
+        self.name = f"const{StepConstant._count}_T"
+        exu.symbolic.variables.Set(self.name, initial_Nm)
+
+    def attach(self, mbs, load: int):
+        from exudyn.advancedUtilities import CreateSymbolicUserFunction
+        get, name = exu.symbolic.variables.Get, self.name
+
+        def uf(mbs_, t, load_):
+            return get(name)
+
+        sym = CreateSymbolicUserFunction(mbs, uf, "loadUserFunction", load)
+        mbs.SetLoadParameter(load, "loadUserFunction", sym)
+        return sym
+
+
 class HydraulicPressure:
     """Line pressure following its command through a first-order lag (exact per step)."""
 
@@ -193,6 +216,9 @@ class ExudynPlant:
         self._symbolic = [self.mg1.attach(mbs, self.loads["mg1"]), self.mg2.attach(mbs, self.loads["mg2"])]
         if self.engine_ripple is not None:
             self._symbolic.append(self.engine_ripple.attach(mbs, self.loads["engine"]))
+        else:
+            self.engine_const = StepConstant(0.0)
+            self._symbolic.append(self.engine_const.attach(mbs, self.loads["engine"]))
         self._n_vehicle = self.nodes[INDEX["vehicle"]]
         self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
 
@@ -233,7 +259,7 @@ class ExudynPlant:
         n = self.nodes[INDEX["engine"]]
         if self.engine_ripple is None:
             self.engine_torque_Nm = self.engine.torque_at(t + 0.5 * h, w_e)
-            self.mbs.SetLoadParameter(self.loads["engine"], "load", self.engine_torque_Nm)
+            exu.symbolic.variables.Set(self.engine_const.name, self.engine_torque_Nm)
             return
         th = self.mbs.GetNodeOutput(n, _POS)
         if self._engine_t_end is None:
@@ -252,11 +278,11 @@ class ExudynPlant:
         mbs, n = self.mbs, self.nodes[INDEX["engine"]]
         engine = self.engine
         if self.engine_ripple is None:
-            torque_at, set_load, ld = engine.torque_at, mbs.SetLoadParameter, self.loads["engine"]
+            torque_at, var_set, name = engine.torque_at, exu.symbolic.variables.Set, self.engine_const.name
 
             def update_mean(t: float, h: float, w_e: float) -> None:
                 T = self.engine_torque_Nm = torque_at(t + 0.5 * h, w_e)
-                set_load(ld, "load", T)
+                var_set(name, T)
             return update_mean
         get_node = mbs.GetNodeOutput
         step = engine.float_stepper() if hasattr(engine, "float_stepper") else engine.step
