@@ -104,6 +104,29 @@ class LinearInStep:
         return sym
 
 
+class StepConstant:
+    """A torque constant over the present solver step, as an Exudyn symbolic load function of
+    one variable that the pre-step sets (cheaper than SetLoadParameter's keyword dispatch)."""
+
+    _count = 0
+
+    def __init__(self, initial_Nm: float = 0.0):
+        StepConstant._count += 1
+        self.name = f"const{StepConstant._count}_T"
+        exu.symbolic.variables.Set(self.name, initial_Nm)
+
+    def attach(self, mbs, load: int):
+        from exudyn.advancedUtilities import CreateSymbolicUserFunction
+        get, name = exu.symbolic.variables.Get, self.name
+
+        def uf(mbs_, t, load_):
+            return get(name)
+
+        sym = CreateSymbolicUserFunction(mbs, uf, "loadUserFunction", load)
+        mbs.SetLoadParameter(load, "loadUserFunction", sym)
+        return sym
+
+
 class HydraulicPressure:
     """Line pressure following its command through a first-order lag (exact per step)."""
 
@@ -193,6 +216,9 @@ class ExudynPlant:
         self._symbolic = [self.mg1.attach(mbs, self.loads["mg1"]), self.mg2.attach(mbs, self.loads["mg2"])]
         if self.engine_ripple is not None:
             self._symbolic.append(self.engine_ripple.attach(mbs, self.loads["engine"]))
+        else:
+            self.engine_const = StepConstant(0.0)
+            self._symbolic.append(self.engine_const.attach(mbs, self.loads["engine"]))
         self._n_vehicle = self.nodes[INDEX["vehicle"]]
         self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
 
@@ -233,7 +259,7 @@ class ExudynPlant:
         n = self.nodes[INDEX["engine"]]
         if self.engine_ripple is None:
             self.engine_torque_Nm = self.engine.torque_at(t + 0.5 * h, w_e)
-            self.mbs.SetLoadParameter(self.loads["engine"], "load", self.engine_torque_Nm)
+            exu.symbolic.variables.Set(self.engine_const.name, self.engine_torque_Nm)
             return
         th = self.mbs.GetNodeOutput(n, _POS)
         if self._engine_t_end is None:
@@ -244,6 +270,40 @@ class ExudynPlant:
         self._engine_t_end = self.engine.step(th, w_e, h)
         self.engine_ripple.set(t, h, t_start, self._engine_t_end)
         self.engine_torque_Nm = self._engine_t_end
+
+    def engine_load_updater(self):
+        """:meth:`update_engine_load` specialised to this plant's engine, with the bound methods,
+        node index and variable names looked up once (the pre-step calls it every solver step;
+        the same operations in the same order, bit-identical)."""
+        mbs, n = self.mbs, self.nodes[INDEX["engine"]]
+        engine = self.engine
+        if self.engine_ripple is None:
+            torque_at, var_set, name = engine.torque_at, exu.symbolic.variables.Set, self.engine_const.name
+
+            def update_mean(t: float, h: float, w_e: float) -> None:
+                T = self.engine_torque_Nm = torque_at(t + 0.5 * h, w_e)
+                var_set(name, T)
+            return update_mean
+        get_node = mbs.GetNodeOutput
+        step = engine.float_stepper() if hasattr(engine, "float_stepper") else engine.step
+        ripple, var_set = self.engine_ripple, exu.symbolic.variables.Set
+        pre = ripple.prefix
+        k_t0, k_h, k_T0, k_T1 = pre + "t0", pre + "h", pre + "T0", pre + "T1"
+
+        def update_ripple(t: float, h: float, w_e: float) -> None:
+            th = get_node(n, _POS)
+            t_start = self._engine_t_end
+            if t_start is None:
+                t_start = engine.torque(th, w_e)
+            T = self._engine_t_end = self.engine_torque_Nm = step(th, w_e, h)
+            # LinearInStep.set inlined
+            var_set(k_t0, t)
+            if h != ripple._h:
+                ripple._h = h
+                var_set(k_h, h)
+            var_set(k_T0, t_start)
+            var_set(k_T1, T)
+        return update_ripple
 
     def release(self) -> None:
         """Drop the user functions and the system: they refer back to Python objects that refer
