@@ -10,9 +10,9 @@ its reference when ``HEVTWIN_PYTHON_ECU=1`` is set or numba is missing. One comp
 """
 from __future__ import annotations
 
-import os
-
 import numpy as np
+
+from .jit import compile_kernels
 
 
 def _bracket(axis, x):
@@ -51,20 +51,17 @@ def point(s, t, temp_axis, soc_axis, ocv, res, n_cells, r_conn, dtc_ax, dtc, dtd
     return E, R, chg, dis
 
 
-COMPILED = False
-if os.environ.get("HEVTWIN_PYTHON_ECU", "") not in ("", "0"):
-    pass                                # the plain-Python functions of bodies.battery (reference)
-else:
-    try:
-        import numba as _numba
-        _jit = _numba.njit(cache=True)
-        _bracket = _jit(_bracket)
-        _bilinear = _jit(_bilinear)
-        _linear = _jit(_linear)
-        _A, _M = "float64[:]", "float64[:, :]"
-        point = _numba.njit(f"UniTuple(float64, 4)(float64, float64, {_A}, {_A}, {_M}, {_M}, float64, float64, "
-                            f"{', '.join([_A] * 8)}, float64, float64, float64, float64)", cache=True)(point)
-        COMPILED = True
-    except Exception as exc:  # pragma: no cover - no or unusable numba: the Python functions run
-        import warnings
-        warnings.warn(f"bodies.battery_kernel: numba unavailable ({exc}); battery tables run interpreted")
+def _build():
+    global _bracket, _bilinear, _linear, point
+    import numba as _numba
+    _jit = _numba.njit(cache=True)
+    _bracket = _jit(_bracket)
+    _bilinear = _jit(_bilinear)
+    _linear = _jit(_linear)
+    _A, _M = "float64[:]", "float64[:, :]"
+    point = _numba.njit(f"UniTuple(float64, 4)(float64, float64, {_A}, {_A}, {_M}, {_M}, float64, float64, "
+                        f"{', '.join([_A] * 8)}, float64, float64, float64, float64)", cache=True)(point)
+
+
+# HEVTWIN_PYTHON_ECU=1: the plain-Python functions of bodies.battery (reference)
+COMPILED = compile_kernels("HEVTWIN_PYTHON_ECU", _build, "bodies.battery_kernel (battery tables)")

@@ -11,7 +11,8 @@ import (cache=True) and called once per context and once per torque (~1 us inste
 from __future__ import annotations
 
 import math
-import os
+
+from .jit import compile_kernels
 
 SQRT3 = math.sqrt(3.0)
 _NEWTON_TOL = 1e-12
@@ -118,17 +119,13 @@ def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_
     return cu, fe, cond + sw
 
 
-COMPILED = False
-if os.environ.get("HEVTWIN_PYTHON_PMSM", "") not in ("", "0"):
-    pass                                # the plain-Python methods of bodies.pmsm (reference)
-else:
-    try:
-        import numba as _numba
-        _F = "float64"
-        ctx = _numba.njit(f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))({', '.join([_F] * 13)})",
-                          cache=True)(ctx)
-        losses = _numba.njit(f"Tuple(({_F}, {_F}, {_F}))({', '.join([_F] * 21)})", cache=True)(losses)
-        COMPILED = True
-    except Exception as exc:  # pragma: no cover - no or unusable numba: the Python methods run
-        import warnings
-        warnings.warn(f"bodies.pmsm_kernel: numba unavailable ({exc}); PMSM operating points run interpreted")
+def _build():
+    global ctx, losses
+    import numba as _numba
+    _F = "float64"
+    ctx = _numba.njit(f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))({', '.join([_F] * 13)})", cache=True)(ctx)
+    losses = _numba.njit(f"Tuple(({_F}, {_F}, {_F}))({', '.join([_F] * 21)})", cache=True)(losses)
+
+
+# HEVTWIN_PYTHON_PMSM=1: the plain-Python methods of bodies.pmsm (reference)
+COMPILED = compile_kernels("HEVTWIN_PYTHON_PMSM", _build, "bodies.pmsm_kernel (PMSM operating points)")

@@ -20,11 +20,10 @@ checks the two against each other.
 """
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 from bodies import pmsm_kernel as _pk
+from bodies.jit import compile_kernels
 
 _MAX_ITER = 60
 NONE, DISCHARGE, CHARGE = 0, 1, 2
@@ -181,22 +180,19 @@ def limit(T1_cmd, T2_cmd, m1, k1, m2, k2, u, cmax, dmax, i1, i2, tol_W, per_moto
     return out
 
 
-COMPILED = False
-if os.environ.get("HEVTWIN_PYTHON_ECU", "") not in ("", "0") or not _pk.COMPILED:
-    pass                                # the plain-Python reference of controllers.power_limit
-else:
-    try:
-        import numba as _numba
-        _jit = _numba.njit(cache=True)
-        _power = _jit(_power)
-        _viol = _jit(_viol)
-        _eval = _jit(_eval)
-        _solve = _jit(_solve)
-        _one = _jit(_one)
-        limit = _numba.njit("float64[:](float64, float64, float64[:], float64[:], float64[:], float64[:], "
-                            "float64, float64, float64, float64, float64, float64, boolean)", cache=True)(limit)
-        COMPILED = True
-    except Exception as exc:  # pragma: no cover - no or unusable numba: the Python reference runs
-        import warnings
-        warnings.warn(f"controllers.power_limit_kernel: numba unavailable ({exc}); the limit search runs "
-                      "interpreted")
+def _build():
+    global _power, _viol, _eval, _solve, _one, limit
+    import numba as _numba
+    _jit = _numba.njit(cache=True)
+    _power = _jit(_power)
+    _viol = _jit(_viol)
+    _eval = _jit(_eval)
+    _solve = _jit(_solve)
+    _one = _jit(_one)
+    limit = _numba.njit("float64[:](float64, float64, float64[:], float64[:], float64[:], float64[:], "
+                        "float64, float64, float64, float64, float64, float64, boolean)", cache=True)(limit)
+
+
+# HEVTWIN_PYTHON_ECU=1 (or an interpreted PMSM): the plain-Python reference of controllers.power_limit
+COMPILED = _pk.COMPILED and compile_kernels("HEVTWIN_PYTHON_ECU", _build,
+                                             "controllers.power_limit_kernel (battery-limit search)")

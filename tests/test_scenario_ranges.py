@@ -14,11 +14,19 @@ FAST = {"engine.model": "mean", "simulation.end_time_s": 0.2}
 NUMERIC = [k for k, f in SCHEMA.items() if f.kind is float]
 
 
+@pytest.fixture(autouse=True)
+def _root(monkeypatch):
+    monkeypatch.chdir(__import__("pathlib").Path(__file__).resolve().parents[1])
+
+
 def ends(key):
     """Both ends of the declared range; an open lower end is approached from inside."""
     f = SCHEMA[key]
     lo = f.lo + 1e-9 * (f.hi - f.lo) if f.lo_open else f.lo
     return [lo, f.hi]
+
+
+OUTCOMES = ("result", "ScenarioError", "SimulationError")
 
 
 def outcome(overrides: dict) -> str:
@@ -36,14 +44,12 @@ def outcome(overrides: dict) -> str:
 
 
 @pytest.mark.parametrize("key", NUMERIC)
-def test_each_numeric_key_at_both_ends_of_its_declared_range(key, monkeypatch):
-    monkeypatch.chdir(__import__("pathlib").Path(__file__).resolve().parents[1])
+def test_each_numeric_key_at_both_ends_of_its_declared_range(key):
     for v in ends(key):
-        outcome({**FAST, key: v})
+        assert outcome({**FAST, key: v}) in OUTCOMES
 
 
-def test_initial_crank_angle_over_the_whole_cycle_with_the_cylinder_engine(monkeypatch):
-    monkeypatch.chdir(__import__("pathlib").Path(__file__).resolve().parents[1])
+def test_initial_crank_angle_over_the_whole_cycle_with_the_cylinder_engine():
     for ica in (0.0, 540.0, 720.0):
         assert outcome({"simulation.end_time_s": 0.12, "engine.initial_crank_angle_deg": ica}) == "result"
 
@@ -68,21 +74,16 @@ overrides = st.lists(st.sampled_from(DRAWN), min_size=1, max_size=4, unique=True
 end_times = st.floats(0.01, 0.3)
 
 
-def check(ov: dict, end_time_s: float) -> None:
+def check(ov: dict, end_time_s: float) -> str:
     assert all(not isinstance(v, float) or math.isfinite(v) for v in ov.values())
-    outcome({**FAST, "simulation.end_time_s": end_time_s, **ov})
-
-
-@pytest.fixture(autouse=True)
-def _root(monkeypatch):
-    monkeypatch.chdir(__import__("pathlib").Path(__file__).resolve().parents[1])
+    return outcome({**FAST, "simulation.end_time_s": end_time_s, **ov})
 
 
 @settings(max_examples=8, deadline=None, database=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(ov=overrides, end_time_s=end_times)
 def test_any_override_in_range_ends_as_result_or_hevtwin_error(ov, end_time_s):
-    check(ov, end_time_s)
+    assert check(ov, end_time_s) in OUTCOMES
 
 
 @pytest.mark.slow
@@ -90,4 +91,4 @@ def test_any_override_in_range_ends_as_result_or_hevtwin_error(ov, end_time_s):
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(ov=overrides, end_time_s=end_times)
 def test_many_overrides_in_range_end_as_result_or_hevtwin_error(ov, end_time_s):
-    check(ov, end_time_s)
+    assert check(ov, end_time_s) in OUTCOMES
