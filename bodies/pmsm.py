@@ -297,26 +297,26 @@ class PMSM:
             c = memo[key] = self._ctx_uncached(omega_rad_s, u_dc_V)
         return c
 
-    def _ctx_uncached(self, omega_rad_s: float, u_dc_V: float) -> _Ctx:
-        if not _kernel.COMPILED:
-            return self._ctx_py(omega_rad_s, u_dc_V)
+    def _checked(self, omega_rad_s: float, u_dc_V: float) -> tuple[float, float]:
+        """(omega, u_dc) as floats; ValueError naming the machine for non-finite or u_dc <= 0."""
         omega = float(omega_rad_s)
         u_dc = float(u_dc_V)
         if not (math.isfinite(omega) and math.isfinite(u_dc)):
             raise ValueError(f"{self.name}: omega_rad_s and u_dc_V must be finite, got {omega_rad_s!r}, {u_dc_V!r}")
         if u_dc <= 0.0:
             raise ValueError(f"{self.name}: u_dc_V must be positive, got {u_dc!r}")
+        return omega, u_dc
+
+    def _ctx_uncached(self, omega_rad_s: float, u_dc_V: float) -> _Ctx:
+        if not _kernel.COMPILED:
+            return self._ctx_py(omega_rad_s, u_dc_V)
+        omega, u_dc = self._checked(omega_rad_s, u_dc_V)
         we, psi2, t_max, id_env, feasible = _kernel.ctx(omega, u_dc, *self._k_ctx)
         return _Ctx(we, omega, u_dc, psi2, t_max, id_env, feasible)
 
     def _ctx_py(self, omega_rad_s: float, u_dc_V: float) -> _Ctx:
         """The speed context in plain Python: the reference of bodies.pmsm_kernel.ctx."""
-        omega = float(omega_rad_s)
-        u_dc = float(u_dc_V)
-        if not (math.isfinite(omega) and math.isfinite(u_dc)):
-            raise ValueError(f"{self.name}: omega_rad_s and u_dc_V must be finite, got {omega_rad_s!r}, {u_dc_V!r}")
-        if u_dc <= 0.0:
-            raise ValueError(f"{self.name}: u_dc_V must be positive, got {u_dc!r}")
+        omega, u_dc = self._checked(omega_rad_s, u_dc_V)
         we = abs(omega) * self.p
         u_emf = self.modulation_max * u_dc / SQRT3 - self.Rs * self.i_max
         psim = math.inf if we == 0.0 else max(u_emf, 0.0) / we
