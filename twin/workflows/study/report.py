@@ -84,8 +84,13 @@ def _engine_model(rows: list[dict]) -> str:
 
 
 # --- figures -------------------------------------------------------------------------------
-def _axes(title: str):
-    fig, ax = plt.subplots(1, 2, figsize=(9.5, 3.6), constrained_layout=True)
+def _axes(title: str, constrained: bool = True):
+    """Two panels side by side. ``constrained=False``: fixed margins (sweep figures, whose
+    labels are alike), about half the drawing time of matplotlib's constrained layout, which
+    a study set's 17 sweep figures would otherwise spend seconds on."""
+    fig, ax = plt.subplots(1, 2, figsize=(9.5, 3.6), constrained_layout=constrained)
+    if not constrained:
+        fig.subplots_adjust(left=0.075, right=0.985, bottom=0.15, top=0.87, wspace=0.22)
     fig.suptitle(title, fontsize=11)
     for a, lab in zip(ax, (J_LABEL, T_LABEL)):
         a.set_ylabel(lab)
@@ -103,7 +108,7 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
     for v in values:
         if v not in cats:
             cats.append(v)
-    fig, ax = _axes(title)
+    fig, ax = _axes(title, constrained=False)
     groups: dict[str, list[dict]] = {}
     for r in rows:
         groups.setdefault(r["point"], []).append(r)
