@@ -269,8 +269,9 @@ def _overrides_text(ov: dict) -> str:
     return ", ".join(f"`{k} = {json.dumps(v)}`" for k, v in ov.items()) or "none"
 
 
-def write_report(out: Path, study, rows: list[dict]) -> Path:
-    """Figures under ``out/figures`` and ``out/report.md`` (+ ``report.html``); returns the .md path."""
+def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
+    """Figures under ``out/figures`` and ``out/report.md`` (+ ``report.html``); returns the .md path.
+    ``workers`` > 1 draws the figures in that many forked processes (where fork exists)."""
     from twin.result import versions
     fig_dir = out / FIG_DIR
     if fig_dir.is_dir():
@@ -298,6 +299,7 @@ def write_report(out: Path, study, rows: list[dict]) -> Path:
           "cranking start to ignition. "
           "Open circles: the engine never reached its ignition speed (× on the t_start axis).")
 
+    figures: list[tuple] = []                          # (figure function, its arguments), drawn at the end
     sections = []                                       # (spec, factor, rows)
     for spec in study.specs:
         srows = [r for r in rows if r["study"] == spec.name]
@@ -331,9 +333,9 @@ def write_report(out: Path, study, rows: list[dict]) -> Path:
                 continue
             name = f"{_slug(spec.name)}__{_slug(factor)}.png"
             if factor == "variant":
-                _variant_section(doc, spec, frows, fig_dir / name)
+                _variant_section(doc, spec, frows, fig_dir / name, figures)
             else:
-                _sweep_section(doc, spec, factor, frows, fig_dir / name)
+                _sweep_section(doc, spec, factor, frows, fig_dir / name, figures)
             doc.img(f"{FIG_DIR}/{name}", f"{spec.title}: {factor}")
 
     failed = [r for r in rows if r["status"] == "error"]
@@ -342,19 +344,38 @@ def write_report(out: Path, study, rows: list[dict]) -> Path:
         doc.table(["run", "study", "factor", "value", "point", "error"],
                   [[r["run"], r["study"], f"`{r['factor']}`", _fmt_value(_value(r)), r["point"], r["error"]]
                    for r in failed])
+    draw_figures(figures, workers)
     md = out / "report.md"
     md.write_text(doc.markdown(), encoding="utf-8")
     (out / "report.html").write_text(doc.html(study.title), encoding="utf-8")
     return md
 
 
-def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path) -> None:
+def _draw(job: tuple) -> None:
+    fn, args = job
+    fn(*args)
+
+
+def draw_figures(jobs: list[tuple], workers: int = 1) -> None:
+    """Draw the figure jobs (function, arguments): in this process, or spread over ``workers``
+    forked processes (matplotlib's drawing is the report's cost: ~0.15 s a figure)."""
+    import multiprocessing as mp
+    n = min(workers, len(jobs))
+    if n > 1 and "fork" in mp.get_all_start_methods():
+        with mp.get_context("fork").Pool(n) as pool:
+            pool.map(_draw, jobs, chunksize=1)
+    else:
+        for job in jobs:
+            _draw(job)
+
+
+def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path, figures: list) -> None:
     ref = spec.reference(factor)
     doc.h(3, factor_label(factor))
     if factor in _ignored(rows):
         doc.p(f"Note: engine model `{_engine_model(rows)}` does not use `{factor}`; "
               "the indexes cannot change along this factor.")
-    sweep_figure(f"{spec.title}: {factor}", factor, rows, ref, fig)
+    figures.append((sweep_figure, (f"{spec.title}: {factor}", factor, rows, ref, fig)))
     crossed = any(r["point"] for r in rows)
     table = []
     for r in rows:
@@ -366,7 +387,7 @@ def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path) -> 
     doc.table([factor] + (["point"] if crossed else []) + [J_LABEL, T_LABEL, "status"], table)
 
 
-def _variant_section(doc: Doc, spec, rows: list[dict], fig: Path) -> None:
+def _variant_section(doc: Doc, spec, rows: list[dict], fig: Path, figures: list) -> None:
     doc.h(3, "Variants")
     doc.table(["variant", "overrides (on top of the base)"],
               [[name, _overrides_text(ov)] for name, ov in spec.variants])
@@ -374,7 +395,7 @@ def _variant_section(doc: Doc, spec, rows: list[dict], fig: Path) -> None:
     if ignored:
         doc.p(f"Note: engine model `{_engine_model(rows)}` does not use "
               + ", ".join(f"`{k}`" for k in sorted(ignored)) + ".")
-    variant_figure(spec.title, rows, fig)
+    figures.append((variant_figure, (spec.title, rows, fig)))
     names = [n for n, _ in spec.variants]
     if spec.points:
         for col, label, f in (("j_max", J_LABEL, ".1f"), ("t_start", T_LABEL, ".3f")):

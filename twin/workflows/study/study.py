@@ -621,15 +621,21 @@ def run_study(path: str | Path, out: str | Path | None = None, workers: int | No
         table = out / TABLE
         final, executed, reused = execute_runs(runs, table, workers=workers, scheduler=scheduler, resume=resume,
                                                progress=progress)
-        return _summarise(study, out, table, final, executed, reused, report, t_start)
+        return _summarise(study, out, table, final, executed, reused, report, t_start,
+                          workers=1 if scheduler else (workers or _default_workers()))
+
+
+def _default_workers() -> int:
+    from .executors import default_workers
+    return default_workers()
 
 
 def _summarise(study: Study, out: Path, table: Path, final: list[dict[str, str]], executed: int, reused: int,
-               report: bool, t_start: float) -> StudySummary:
+               report: bool, t_start: float, workers: int = 1) -> StudySummary:
     report_path = None
     if report:
         from .report import write_report
-        report_path = write_report(out, study, final)
+        report_path = write_report(out, study, final, workers=workers)
     status = [r["status"] for r in final]
     return StudySummary(out=out, runs=len(final), executed=executed, reused=reused, ok=status.count("ok"),
                         not_started=status.count("not_started"), errors=status.count("error"),
