@@ -46,6 +46,12 @@ class MeanEngine:
         w = np.asarray(omega_rad_s, dtype=float)
         return -(a0 + a1 * np.abs(w) + a2 * w * w) * np.tanh(w / self._band)
 
+    def motoring_map_params(self) -> dict:
+        """What mean_motoring_torque_Nm computes, for the ECU's compiled sample
+        (controllers.ecu_kernel): -(a0 + a1·|w| + a2·w²)·tanh(w/band)."""
+        return {"kind": "polynomial", "coefficients": tuple(float(c) for c in self._coef),
+                "band_rad_s": float(self._band)}
+
     def _motoring(self, w: float) -> float:
         a0, a1, a2 = self._coef
         return -(a0 + a1 * abs(w) + a2 * w * w) * math.tanh(w / self._band)

@@ -21,11 +21,13 @@ from bodies.engine_mean import MeanEngine
 from bodies.layout import DOFS, INDEX, N_DOF
 from bodies.pmsm import PMSM
 from controllers.ecu import ECU, EcuConfig, battery_aware_limit
+from controllers.ecu_kernel import LIMITED_BY
 from controllers.sequencer import EV, STAGE_NAMES
 
 from . import linear, parameters
 from .errors import ScenarioError, SimulationError
 from .plant import ExudynPlant
+from .sample_kernel import LOG_KEYS, MEASURED, SampleChain
 from .scenario import Scenario, condition_point
 
 RPM = 2.0 * math.pi / 60.0
@@ -112,11 +114,8 @@ def ecu_config(sc: Scenario, p: parameters.PlantParams, ring_demand_Nm: float, i
     )
 
 
-LOG_KEYS = ("t", "stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "b1_pressure_Pa", "alpha_e_des",
-            "t_eng_used", "alpha_e_meas", "t_brake", "P_bus_W", "P_mg1_W", "P_mg2_W", "u_dc_V", "i_batt_A",
-            "soc_pct", "P_charge_limit_W", "P_discharge_limit_W")
 ECU_KEYS = ("stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "alpha_e_des", "t_eng_used", "alpha_e_meas")
-MEASURED = ("engine", "mg1", "mg2", "vehicle", "carrier", "ring")
+ELEC_KEYS = ("P_bus_W", "P_mg1_W", "P_mg2_W", "u_dc_V", "i_batt_A", "soc_pct")
 _VEL = exu.OutputVariableType.Coordinates_t
 
 
@@ -192,7 +191,8 @@ class Simulation:
         mbs = plant.mbs
         self.end_cap = sc["simulation.end_time_s"]
         self.after = sc["simulation.after_ignition_s"]
-        self.log = {k: [] for k in LOG_KEYS}
+        self._log_rows = np.zeros((int(self.end_cap / self.ts) + 3, len(LOG_KEYS)))  # the ECU log, a row per sample
+        self._log_n = 0
         self.limited: dict[str, int] = {}
         self.engine_info: dict[str, float] = {}
         self.state = {"next": 0.0, "stop": None, "t": 0.0, "last_progress": 0.0}
@@ -202,6 +202,8 @@ class Simulation:
         self._bind_pre_step()
         mbs.SetPreStepUserFunction(self._guarded_pre_step)
         mbs.Assemble()
+        self._chain = SampleChain.build(self)       # the compiled per-sample chain (None: the reference)
+        self._bind_ecu_sample()
         ss = self.ss = exu.SimulationSettings()
         ti = ss.timeIntegration
         ti.numberOfSteps = int(round(self.end_cap / h))
@@ -287,6 +289,9 @@ class Simulation:
         last = k == self.ss.timeIntegration.numberOfSteps
         wall0 = time.perf_counter()
         ok = True
+        chain = self._chain
+        if chain is not None:
+            chain.pull(self)            # the objects hold the state between calls
         try:
             if self._solver_state == "new" and last:
                 # start to end in one call: Exudyn's own loop (SolveSteps called from Python
@@ -311,6 +316,8 @@ class Simulation:
             self._fail(f"solver failed at t = {state['t']:.4f} s: {' '.join(str(exc).split())[:300]}")
         finally:
             self.wall_s += time.perf_counter() - wall0
+            if chain is not None:
+                self._push_chain()
         stop = state["stop"]
         if stop not in (None, "done"):
             self._fail(stop)
@@ -352,8 +359,90 @@ class Simulation:
         self._update_engine_load = plant.engine_load_updater()
         self._measured = tuple((name, plant.nodes[INDEX[name]]) for name in MEASURED)
 
-    def _ecu_sample(self, t):
-        state, plant, ts, log, engine = self.state, self.plant, self.ts, self.log, self.engine
+    def _bind_ecu_sample(self) -> None:
+        """The ECU sample the pre-step calls: the compiled chain, or the Python reference."""
+        plant = self.plant
+        if self._chain is None:
+            self._ecu_sample = self._ecu_sample_reference
+            return
+        self._ecu_sample = self._ecu_sample_compiled
+        self._get_velocities = plant.mbs.systemData.GetODE2Coordinates_t
+        self._brake_torque = plant.brake_torque
+        self._set_road_load = partial(plant.mbs.SetLoadParameter, plant.loads["road"], "load")
+        self._var_set = exu.symbolic.variables.Set
+        self._lag_names = tuple(mg.prefix + k for mg in (plant.mg1, plant.mg2) for k in ("cmd", "Tk", "tk"))
+
+    def _ecu_sample_compiled(self, t):
+        """One ECU sample through twin.sample_kernel: the same operations as
+        _ecu_sample_reference (bit-identical), Python only for the Exudyn calls and bookkeeping."""
+        chain, row = self._chain, self._log_n
+        v = self._get_velocities()
+        if row >= len(self._log_rows):
+            self._grow_log()
+        code, road, c1, c2, brake, fire, why, done, a1, a2 = chain.sample(
+            t, v, self._b1_pressure.value, self._brake_torque(), chain.tanh_input(v[chain.i_engine]),
+            chain.S, chain.P, self._log_rows, row)
+        if code:                        # a component would raise, or a speed is off: the reference's way
+            return self._ecu_sample_fallback(t)
+        state = self.state
+        state["next"] += self.ts
+        self._log_n = row + 1
+        self._set_road_load(road)
+        var_set, (n1, n2, n3, n4, n5, n6) = self._var_set, self._lag_names
+        var_set(n1, c1)
+        var_set(n2, a1)
+        var_set(n3, t)
+        var_set(n4, c2)
+        var_set(n5, a2)
+        var_set(n6, t)
+        self._b1_pressure.cmd = brake
+        if fire and not self.engine.fired:
+            engine = self.engine
+            if hasattr(engine, "diagnostics"):
+                self.engine_info["peak_cylinder_pressure_cranking_MPa"] = \
+                    engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
+            engine.fire(self.sc["engine.ecvt_torque_Nm"])
+        if why:
+            name = LIMITED_BY[why]
+            self.limited[name] = self.limited.get(name, 0) + 1
+        if self.progress is not None and t - state["last_progress"] >= 0.05:
+            state["last_progress"] = t
+            self.progress(t, self.end_cap)
+        if done:
+            state["stop"] = "done"
+            return False
+        return True
+
+    def _ecu_sample_fallback(self, t):
+        """A sample the compiled chain does not finish: the objects take its state, the reference
+        runs the sample (and raises or stops as it does), the chain takes the state back."""
+        self._push_chain()
+        try:
+            return self._ecu_sample_reference(t)
+        finally:
+            self._chain.pull(self)
+
+    def _push_chain(self) -> None:
+        """The objects from the compiled chain's state, and the last sample's bus/ECU values."""
+        self._chain.push(self)
+        if self._log_n:
+            last = dict(zip(LOG_KEYS, self._log_rows[self._log_n - 1].tolist()))
+            self.elec = {k: last[k] for k in ELEC_KEYS}
+            self.ecu_out = {k: last[k] for k in ECU_KEYS}
+            self.ecu_out.update(stage=int(last["stage"]), fire=self.ecu.fired, limited_by=self.ecu.limited_by)
+
+    def _log_append(self, values) -> None:
+        if self._log_n >= len(self._log_rows):
+            self._grow_log()
+        self._log_rows[self._log_n] = values
+        self._log_n += 1
+
+    def _grow_log(self) -> None:
+        self._log_rows = np.concatenate([self._log_rows, np.zeros_like(self._log_rows)])
+
+    def _ecu_sample_reference(self, t):
+        """One ECU sample through the Python classes (the reference of the compiled chain)."""
+        state, plant, ts, engine = self.state, self.plant, self.ts, self.engine
         state["next"] += ts
         plant.update_road_load()     # aero + rolling: changes < 0.1 % per ms, refreshed at 1 kHz
         get_node = self._get_node
@@ -385,15 +474,10 @@ class Simulation:
             engine.fire(self.sc["engine.ecvt_torque_Nm"])
         if out["limited_by"]:
             self.limited[out["limited_by"]] = self.limited.get(out["limited_by"], 0) + 1
-        for k in ECU_KEYS:
-            log[k].append(out[k])
-        log["t"].append(t)
-        log["b1_pressure_Pa"].append(plant.b1_pressure.value)
-        log["t_brake"].append(plant.brake_torque())
-        for k, v in elec.items():
-            log[k].append(v)
-        log["P_charge_limit_W"].append(-chg_lim)
-        log["P_discharge_limit_W"].append(dis_lim)
+        row = {k: out[k] for k in ECU_KEYS}
+        row.update(elec, t=t, b1_pressure_Pa=plant.b1_pressure.value, t_brake=plant.brake_torque(),
+                   P_charge_limit_W=-chg_lim, P_discharge_limit_W=dis_lim)
+        self._log_append([row[k] for k in LOG_KEYS])
         self.elec, self.ecu_out = elec, out
         if self.progress is not None and t - state["last_progress"] >= 0.05:
             state["last_progress"] = t
@@ -500,7 +584,8 @@ class Simulation:
         series = {"t": t_s, **series}
         if not all(np.all(np.isfinite(v)) for v in series.values()):
             raise SimulationError("non-finite values in the recorded time series")
-        ecu_log = {k: np.asarray(v, dtype=float) for k, v in self.log.items()}
+        n = self._log_n
+        ecu_log = {k: self._log_rows[:n, j].copy() for j, k in enumerate(LOG_KEYS)}
         ign = self.ign
         if ecu.t_fire_s is None:
             status = "not_started"

@@ -108,17 +108,33 @@ class MotoringMaps:
                 gains[i, j] = self._steady_mean(w, q) - motored
         self._heat_map = (speeds, self._eff_heats_J.copy(), gains)
 
-    def _friction_scalar(self, w_abs: float) -> float:
-        """_friction_direct at one |w| >= 0 on Python floats (the same operations in the same order
-        as engine_friction.friction_torque_Nm · smooth_sign; tests/test_engine_cylinder.py checks
-        that they agree exactly)."""
+    def _friction_scalar_k(self) -> tuple:
+        """(c0, c1, c2, viscosity factor, displacement) of _friction_scalar, looked up once."""
         k = self.__dict__.get("_fr_scalar_k")
         if k is None:
             fric = self.engine["friction"]
             k = self._fr_scalar_k = (fric["c0_kPa"], fric["c1_kPa_per_krpm"], fric["c2_kPa_per_krpm2"],
                                      float(ef.viscosity_factor(self.coolant_temp_C, fric)),
                                      self.engine["displacement_m3"])
-        c0, c1, c2, vf, disp = k
+        return k
+
+    def motoring_map_params(self) -> dict:
+        """What mean_motoring_torque_Nm computes on a float, for the ECU's compiled sample
+        (controllers.ecu_kernel): sign(w)·interp(|w|, speeds, gas) − sign(w)·friction(|w|), the
+        friction fmep(n)·vf·1e3·disp/(4π)·tanh(|w|/band), fmep = c0 + c1·n + c2·n², n = |w|·rpm/1000."""
+        if self._motoring_map is None:
+            self._build_motoring_map()
+        speeds, gas = self._motoring_map
+        return {"kind": "table", "speeds_rad_s": np.asarray(speeds, dtype=float),
+                "gas_torque_Nm": np.asarray(gas, dtype=float),
+                "friction": tuple(float(c) for c in self._friction_scalar_k()),
+                "band_rad_s": float(self.friction_band_rad_s), "rpm_per_rad_s": ef.RPM_PER_RAD_S}
+
+    def _friction_scalar(self, w_abs: float) -> float:
+        """_friction_direct at one |w| >= 0 on Python floats (the same operations in the same order
+        as engine_friction.friction_torque_Nm · smooth_sign; tests/test_engine_cylinder.py checks
+        that they agree exactly)."""
+        c0, c1, c2, vf, disp = self._friction_scalar_k()
         n = w_abs * ef.RPM_PER_RAD_S / 1000.0
         fmep = c0 + c1 * n + c2 * (n * n)
         return float(fmep * vf * 1e3 * disp / (4.0 * math.pi) * np.tanh(w_abs / self.friction_band_rad_s))
