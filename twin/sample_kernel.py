@@ -143,7 +143,7 @@ class SampleChain:
             return 0.0
         x = (w_e if self.map_signed else abs(w_e)) / self.map_band
         if -_ecu.TANH_EXACT < x < _ecu.TANH_EXACT:
-            return float(np.tanh(x))
+            return np.tanh(x)
         return 0.0
 
     def pull(self, sim) -> None:

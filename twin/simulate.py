@@ -367,7 +367,7 @@ class Simulation:
             return
         self._ecu_sample = self._ecu_sample_compiled
         self._get_velocities = plant.mbs.systemData.GetODE2Coordinates_t
-        self._brake_torque = plant.brake_torque
+        self._brake_force = partial(plant.mbs.GetObjectOutput, plant.b1, exu.OutputVariableType.Force)
         self._set_road_load = partial(plant.mbs.SetLoadParameter, plant.loads["road"], "load")
         self._var_set = exu.symbolic.variables.Set
         self._lag_names = tuple(mg.prefix + k for mg in (plant.mg1, plant.mg2) for k in ("cmd", "Tk", "tk"))
@@ -379,9 +379,9 @@ class Simulation:
         v = self._get_velocities()
         if row >= len(self._log_rows):
             self._grow_log()
+        th = chain.tanh_input(v[chain.i_engine]) if chain.need_tanh else 0.0
         code, road, c1, c2, brake, fire, why, done, a1, a2 = chain.sample(
-            t, v, self._b1_pressure.value, self._brake_torque(), chain.tanh_input(v[chain.i_engine]),
-            chain.S, chain.P, self._log_rows, row)
+            t, v, self._b1_pressure.value, -self._brake_force(), th, chain.S, chain.P, self._log_rows, row)
         if code:                        # a component would raise, or a speed is off: the reference's way
             return self._ecu_sample_fallback(t)
         state = self.state
