@@ -46,9 +46,9 @@ import numpy as np
 from bodies.cylinder.kinematics import (DEG, FIRING_ORDER, FOUR_PI, N_CYL, PI, cylinder_volume_m3,
                                         piston_kinematics)
 from bodies.cylinder.flow import _flow_constants
-from bodies.cylinder.state import (_ARMED, _HBB, _HEX, _HIN, _KC_NAMES, _M, _MBB, _MEX, _MIN, _N_KC, _N_ROWS,
+from bodies.cylinder.state import (_ARMED, _DER, _HBB, _HEX, _HIN, _KC_NAMES, _M, _MBB, _MEX, _MIN, _N_KC, _N_ROWS,
                                    _OUT, _P, _PPEAK, _QC, _QCYC, _QNEW, _QREQ, _QW, _TK, _TPORT, _V, _W)
-from bodies.cylinder.kernel import _COMPILED, _advance, _run_steps
+from bodies.cylinder.kernel import _COMPILED, _advance, _advance_sub, _run_steps
 from bodies.cylinder.data import EngineData, _number
 from bodies.cylinder.maps import MotoringMaps
 
@@ -237,6 +237,48 @@ class CylinderEngine(EngineData, MotoringMaps):
             eng._theta = th1
             return T
         return step_float
+
+    def substep_stepper(self, max_substep_deg: float):
+        """:meth:`float_stepper` with the gas advanced in sub-steps of at most ``max_substep_deg``
+        of crank each (the crank at the step's constant speed): the gas states then resolve
+        the combustion and compression on a crank-angle grid whatever the solver step. With
+        one sub-step (|omega|·dt <= max_substep_deg) the result is step_float's, bit for bit.
+        :meth:`linearisation` gives the torque's derivatives at the step end."""
+        if not max_substep_deg > 0.0:
+            raise ValueError(f"max_substep_deg must be > 0, got {max_substep_deg!r}")
+        inv = 1.0 / math.radians(max_substep_deg)
+        advance_sub, again, eng, step = _advance_sub, self._advance_again, self, self.step
+        der = self._st[_DER]
+
+        def step_sub(theta_rad: float, omega_rad_s: float, dt_s: float) -> float:
+            if not (dt_s >= 0.0 and abs(omega_rad_s) < 1e5 and abs(theta_rad) < 1e12):
+                return step(theta_rad, omega_rad_s, dt_s)          # raises the ValueError
+            th1 = theta_rad + omega_rad_s * dt_s
+            x = abs(omega_rad_s) * dt_s * inv
+            n = int(x)
+            if n < x or n < 1:
+                n += 1
+            th0, t0 = eng._theta, eng._time
+            T = advance_sub(eng._st, eng._kc, th0, th1, omega_rad_s, dt_s, n, t0, eng.fired)
+            while T != T:                   # a combustion starts in sub-step i (or friction off the table)
+                i = int(der[2]) + 1
+                h = dt_s / n
+                thi, ti = (th0 + i * ((th1 - th0) / n), t0 + i * h) if i < n else (th1, t0 + dt_s)
+                T = again(thi, omega_rad_s, h, 0.0, ti)
+                if i == n:
+                    break
+                th0, t0, dt_s, n = thi, ti, dt_s - i * h, n - i
+                T = advance_sub(eng._st, eng._kc, th0, th1, omega_rad_s, dt_s, n, t0, eng.fired)
+            eng._time = t0 + dt_s
+            eng._theta = th1
+            return T
+        return step_sub
+
+    def linearisation(self) -> tuple[float, float]:
+        """(dT_ERT/dtheta with the gas frozen, dT_ERT/domega) at the last step's end [N·m/rad,
+        N·m·s/rad]: the torque near that point is T + K·(theta - theta_1) + D·(omega - omega_1)."""
+        der = self._st[_DER]
+        return float(der[0]), float(der[1])
 
     def _advance_again(self, th1, omega, dt, alpha, t) -> float:
         """The rare outcomes of _advance: a combustion starts (size its heat here, then step),

@@ -518,10 +518,10 @@ def test_compiled_step_equals_the_interpreted_kernel(monkeypatch):
         return out, [d[k] for k in ("pressure_Pa", "temperature_K", "mass_kg", "work_J", "wall_heat_J",
                                     "enthalpy_in_exhaust_J", "mass_in_blowby_kg", "combustion_heat_J")]
     compiled = run()
-    for name in ("_advance", "_run_steps", "_friction_from_table"):
+    for name in ("_advance", "_advance_sub", "_run_steps", "_friction_from_table", "_friction_slope"):
         plain = getattr(kernel, name).py_func       # the plain-Python reference beside the compiled kernel
         monkeypatch.setattr(kernel, name, plain)    # (the kernel's functions call each other here)
-        monkeypatch.setattr(ec, name, plain)        # (the engine class calls them here)
+        monkeypatch.setattr(ec, name, plain, raising=False)   # (the engine class calls some of them here)
     monkeypatch.setattr(ec, "_COMPILED", False)         # state in lists: the module without numba
     interpreted = run()
     assert interpreted[0] == pytest.approx(compiled[0], rel=1e-12, abs=1e-12)

@@ -150,7 +150,7 @@ class ExudynPlant:
 
     def __init__(self, p: PlantParams, engine, mg1_lag_s: float, mg2_lag_s: float,
                  q0: np.ndarray, v0: np.ndarray, t_mg: tuple[float, float], b1_pressure_Pa: float,
-                 fuse_meshes: bool = True):
+                 fuse_meshes: bool = True, engine_coupling: str = "implicit", engine_substep_deg: float = 0.0):
         self.p = p
         self.engine = engine
         self.SC = exu.SystemContainer()
@@ -197,13 +197,26 @@ class ExudynPlant:
         self.road_torque = vehicle.RoadLoad(p.vehicle, p.i0, p.grade_rad, active=p.road_load)
 
         # Engine torque. The crank-angle-resolved engine advances its gas states once per
-        # solver step (pre-step) and its ripple torque enters as a symbolic load function,
-        # linear in time across the step between the torque at the step's start and the
-        # predicted torque at its end (``update_engine_load``). The mean-value engine has no
-        # ripple: its torque, at mid-step, is set as the load value.
+        # solver step (pre-step; in sub-steps of at most engine_substep_deg of crank) and its
+        # ripple torque enters as a symbolic load function, linear in time across the step
+        # between the torque at the step's start and the predicted torque at its end
+        # (``update_engine_load``; generalized-alpha evaluates loads at the step's end, so the
+        # end value is what acts). The mean-value engine has no ripple: its torque at the
+        # step's end (from the speed at its start) is set as the load value.
         self.engine_ripple = None if hasattr(engine, "torque_at") else LinearInStep(initial_Nm=0.0)
         self._engine_t_end = None
+        self._engine_updater = None
         self.engine_torque_Nm = 0.0      # engine torque at the end of the present step (outputs)
+        if engine_coupling not in ("implicit", "explicit"):
+            raise ValueError(f"engine_coupling must be 'implicit' or 'explicit', got {engine_coupling!r}")
+        # Implicit coupling (crank-angle engine): the torque's dependence on the crank's own motion
+        # within the step, T1 + K·(theta - theta_1) + D·(omega - omega_1) about the predicted end
+        # point (theta_1 = theta + omega·h, omega_1 = omega) with K, D from the gas step, enters as a
+        # spring-damper to ground whose symbolic force the pre-step parametrises: the solver's
+        # Newton iteration then sees the gas spring near TDC instead of its value extrapolated
+        # over the step. T1 stays the load (LinearInStep); the item adds the correction only.
+        self.engine_implicit = self.engine_ripple is not None and engine_coupling == "implicit"
+        self.engine_substep_deg = float(engine_substep_deg)
 
         self.loads = {
             "mg1": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["mg1"]], load=0.0)),
@@ -219,8 +232,32 @@ class ExudynPlant:
         else:
             self.engine_const = StepConstant(0.0)
             self._symbolic.append(self.engine_const.attach(mbs, self.loads["engine"]))
+        self.engine_correction = None
+        if self.engine_implicit:
+            self.engine_correction, sym = self._add_engine_correction(m_ground, M[INDEX["engine"]])
+            self._symbolic.append(sym)
         self._n_vehicle = self.nodes[INDEX["vehicle"]]
         self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
+
+    def _add_engine_correction(self, m_ground: int, m_engine: int):
+        """The implicit part of the engine torque: a CoordinateSpringDamper (ground, crank) with a
+        symbolic force f = -(K·(q - theta_1) + D·(q_t - omega_1)) (Exudyn: -f acts on the crank),
+        its four parameters symbolic variables (``engine_load_updater`` sets them every step)."""
+        from exudyn.advancedUtilities import CreateSymbolicUserFunction
+        self.engine_lin_prefix = pre = f"elin{id(self)}_"
+        var = exu.symbolic.variables
+        for k in ("K", "D", "th", "w"):
+            var.Set(pre + k, 0.0)
+        obj = self.mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_engine], stiffness=0.0,
+                                                        damping=0.0))
+        get = var.Get
+
+        def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
+            return -(get(pre + "K") * (deltaL - get(pre + "th")) + get(pre + "D") * (deltaL_t - get(pre + "w")))
+
+        sym = CreateSymbolicUserFunction(self.mbs, uf, "springForceUserFunction", obj)
+        self.mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
+        return obj, sym
 
     # --- sensors -----------------------------------------------------------------------------
     def add_sensors(self, full: bool = False) -> dict:
@@ -248,6 +285,11 @@ class ExudynPlant:
                                                   outputVariableType=exu.OutputVariableType.Coordinates_tt))
         for name, ld in self.loads.items():
             s[f"T_{name}"] = mbs.AddSensor(SensorLoad(loadNumber=ld, storeInternal=True))
+        if self.engine_correction is not None:      # T_engine = load + correction (Simulation._collect)
+            from exudyn.itemInterface import SensorObject
+            s["f_engine_correction"] = mbs.AddSensor(SensorObject(
+                objectNumber=self.engine_correction, storeInternal=True,
+                outputVariableType=exu.OutputVariableType.Force))
         return s
 
     # --- runtime access ------------------------------------------------------------------------
@@ -255,21 +297,11 @@ class ExudynPlant:
         return self.mbs.GetNodeOutput(self._node_of[name], _VEL)
 
     def update_engine_load(self, t: float, h: float, w_e: float) -> None:
-        """Engine torque for the step [t, t + h] (called from the pre-step with the crank speed)."""
-        n = self.nodes[INDEX["engine"]]
-        if self.engine_ripple is None:
-            self.engine_torque_Nm = self.engine.torque_at(t + 0.5 * h, w_e)
-            exu.symbolic.variables.Set(self.engine_const.name, self.engine_torque_Nm)
-            return
-        th = self.mbs.GetNodeOutput(n, _POS)
-        if self._engine_t_end is None:
-            self._engine_t_end = self.engine.torque(th, w_e)
-        # start of this step = end of the last one (the crank's angle differs from the
-        # prediction theta + w·h by ~alpha·h²/2, a micro-radian)
-        t_start = self._engine_t_end
-        self._engine_t_end = self.engine.step(th, w_e, h)
-        self.engine_ripple.set(t, h, t_start, self._engine_t_end)
-        self.engine_torque_Nm = self._engine_t_end
+        """Engine torque for the step [t, t + h] (t its start: the state's time; called from the
+        pre-step with the crank speed): :meth:`engine_load_updater`'s function, built once."""
+        if self._engine_updater is None:
+            self._engine_updater = self.engine_load_updater()
+        self._engine_updater(t, h, w_e)
 
     def engine_load_updater(self):
         """:meth:`update_engine_load` specialised to this plant's engine, with the bound methods,
@@ -281,14 +313,40 @@ class ExudynPlant:
             torque_at, var_set, name = engine.torque_at, exu.symbolic.variables.Set, self.engine_const.name
 
             def update_mean(t: float, h: float, w_e: float) -> None:
-                T = self.engine_torque_Nm = torque_at(t + 0.5 * h, w_e)
+                T = self.engine_torque_Nm = torque_at(t + h, w_e)
                 var_set(name, T)
             return update_mean
         get_node = mbs.GetNodeOutput
-        step = engine.float_stepper() if hasattr(engine, "float_stepper") else engine.step
+        if self.engine_substep_deg > 0.0:
+            step = engine.substep_stepper(self.engine_substep_deg)
+        else:
+            step = engine.float_stepper() if hasattr(engine, "float_stepper") else engine.step
         ripple, var_set = self.engine_ripple, exu.symbolic.variables.Set
         pre = ripple.prefix
         k_t0, k_h, k_T0, k_T1 = pre + "t0", pre + "h", pre + "T0", pre + "T1"
+        if self.engine_implicit:
+            from bodies.cylinder.state import _DER
+            der = engine._st[_DER]
+            lp = self.engine_lin_prefix
+            k_K, k_D, k_th, k_w = lp + "K", lp + "D", lp + "th", lp + "w"
+
+            def update_implicit(t: float, h: float, w_e: float) -> None:
+                th = get_node(n, _POS)
+                t_start = self._engine_t_end
+                if t_start is None:
+                    t_start = engine.torque(th, w_e)
+                T = self._engine_t_end = self.engine_torque_Nm = step(th, w_e, h)
+                var_set(k_t0, t)
+                if h != ripple._h:
+                    ripple._h = h
+                    var_set(k_h, h)
+                var_set(k_T0, t_start)
+                var_set(k_T1, T)
+                var_set(k_K, der[0])
+                var_set(k_D, der[1])
+                var_set(k_th, th + w_e * h)
+                var_set(k_w, w_e)
+            return update_implicit
 
         def update_ripple(t: float, h: float, w_e: float) -> None:
             th = get_node(n, _POS)

@@ -90,6 +90,12 @@ SCHEMA: dict[str, Field] = {
     "solver.fuse_meshes": F(True, bool, doc="the 12 mesh spring-dampers as one GenericODE2 (false: 12 items)"),
     "solver.newton_relative_tolerance": F(1e-5, float, 0.0, 1e-2, lo_open=True,
                                           doc="implicit solvers' Newton tolerance (relative residual)"),
+    "solver.engine_coupling": F("implicit", str, choices=("implicit", "explicit"),
+                                doc="crank-angle engine torque: linearised in the crank's motion within the "
+                                    "step (implicit) or its predicted end value held (explicit)"),
+    "solver.engine_substep_deg": F(0.5, float, 0.0, 10.0, unit="deg",
+                                   doc="crank-angle engine: gas states advanced in sub-steps of at most this "
+                                       "crank angle per solver step (0: one step per solver step)"),
     # at least one step of the coarsest solver.step_s (a shorter run has no step to take)
     "simulation.end_time_s": F(3.0, float, 0.01, 100.0, unit="s",
                                doc="hard cap of the simulated time"),

@@ -187,7 +187,9 @@ class Simulation:
         q0, w0, t_mg = initial_state(p, v0, ring_demand)
         ecu.t_cmd = ecu.t_est = t_mg
         plant = self.plant = ExudynPlant(p, engine, mg1.torque_lag_s, mg2.torque_lag_s, q0, w0, t_mg,
-                                         brk["apply_pressure_Pa"], fuse_meshes=sc["solver.fuse_meshes"])
+                                         brk["apply_pressure_Pa"], fuse_meshes=sc["solver.fuse_meshes"],
+                                         engine_coupling=sc["solver.engine_coupling"],
+                                         engine_substep_deg=sc["solver.engine_substep_deg"])
         self.sensors = plant.add_sensors(full=self.full_record)
         mbs = plant.mbs
         self.end_cap = sc["simulation.end_time_s"]
@@ -406,17 +408,24 @@ class Simulation:
 
     def _guarded_pre_step(self, mbs_, t):
         """The pre-step (every solver step), guarded: a component model refusing its inputs stops
-        the run cleanly. Hot path: bound methods, node index and objects looked up once in
-        _bind_pre_step; the same operations in the same order as plant.update_brake,
-        plant.speed and plant.update_engine_load (bit-identical)."""
+        the run cleanly. Exudyn calls it with the time t at the END of the step it is about to
+        solve, the state still at its start t0 = t - h: the ECU samples that state at t0 (its
+        commands act from t0), the brake pressure is advanced to t and the engine's torque is
+        set for the step [t0, t] (the solver evaluates loads at t). Hot path: bound methods, node
+        index and objects looked up once in _bind_pre_step; the same operations as
+        plant.update_brake, plant.speed and plant.update_engine_load."""
         try:
             state, h = self.state, self.h
             state["t"] = t
+            t0 = t - h
             if self._jac_restore is not None:
                 self.solver.conv.jacobianUpdateRequested = self._jac_restore
                 self._jac_restore = None
             if self._chunk_end is not None and t + 1.5 * h > self._chunk_end:
                 self._sensor_clock = self.solver.output.lastSensorsWritten     # before the call's last step
+            if t0 + 0.5 * h >= state["next"]:      # this ECU sample (half a step of slack)
+                if not self._ecu_sample(t0):
+                    return False
             bp = self._b1_pressure
             if abs(bp.value - bp.cmd) < 1.0:       # settled: HydraulicPressure.advance only keeps the time
                 bp.t = t
@@ -426,10 +435,8 @@ class Simulation:
             if not abs(w_e) < 1e4:         # also catches NaN: stop before the engine model sees it
                 state["stop"] = f"run diverged at t = {t:.4f} s (engine speed {w_e:.3g} rad/s)"
                 return False
-            self._update_engine_load(t, h, w_e)
-            if t + 0.5 * h < state["next"]:      # not yet this ECU sample (half a step of slack)
-                return True
-            return self._ecu_sample(t)
+            self._update_engine_load(t0, h, w_e)
+            return True
         except Exception as exc:        # a component model refused its inputs: stop cleanly
             self.state["stop"] = f"run failed at t = {t:.4f} s: {type(exc).__name__}: {exc}"
             return False
@@ -497,6 +504,9 @@ class Simulation:
                 keep = _one_run_rows(d[:, 0], self.out_dt)
                 t_s = d[keep, 0]
             series[name] = d[keep, 1]
+        corr = series.pop("f_engine_correction", None)
+        if corr is not None:            # the implicit part of the engine torque (its item's force is -T)
+            series["T_engine"] = series["T_engine"] - corr
         series = {"t": t_s, **series}
         if not all(np.all(np.isfinite(v)) for v in series.values()):
             raise SimulationError("non-finite values in the recorded time series")

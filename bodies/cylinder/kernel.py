@@ -58,7 +58,7 @@ from __future__ import annotations
 import math
 
 from .kinematics import FOUR_PI, N_CYL, PI
-from .state import (_ARMED, _BURNING, _HBB, _HEX, _HIN, _M, _MBB, _MEX, _MIN, _N_KC, _OUT, _P, _PPEAK, _QC,
+from .state import (_ARMED, _BURNING, _DER, _HBB, _HEX, _HIN, _M, _MBB, _MEX, _MIN, _N_KC, _OUT, _P, _PPEAK, _QC,
                     _QCYC, _QNEW, _QREQ, _QW, _TK, _TPORT, _TPORT_T, _V, _W, _XB)
 
 
@@ -391,9 +391,13 @@ def _advance(st, kc, th1, omega, dt, alpha, t, fired):
     dxa = rs * (1.0 + q)                 # dx/dtheta, k even
     dxb = -rs * (1.0 - q)                # k odd
     e2 = lam * (c * c - s * s) / root + lam3 * s * s * c * c / (root * root * root)
-    TP = Ap * ((PP[0] + PP[2] - 2.0 * p_cc) * dxa + (PP[1] + PP[3] - 2.0 * p_cc) * dxb)
-    TI = m2_rec * (omega * omega * (r * (c + e2) * dxa + r * (e2 - c) * dxb)
-                   + alpha * (dxa * dxa + dxb * dxb))
+    d2a = r * (c + e2)                   # d2x/dtheta2, k even
+    d2b = r * (e2 - c)                   # k odd
+    Pa = PP[0] + PP[2]
+    Pb = PP[1] + PP[3]
+    TP = Ap * ((Pa - 2.0 * p_cc) * dxa + (Pb - 2.0 * p_cc) * dxb)
+    sI = d2a * dxa + d2b * dxb
+    TI = m2_rec * (omega * omega * sI + alpha * (dxa * dxa + dxb * dxb))
     TF = _friction_from_table(kc, omega)
     T = ert * (TP + TI) + TF
     out = st[_OUT]
@@ -401,6 +405,31 @@ def _advance(st, kc, th1, omega, dt, alpha, t, fired):
     out[1] = TI
     out[2] = TF
     out[3] = T
+    # the torque's linearisation at the step end, for an implicit coupling to the crank: angle
+    # derivative with the gas frozen (isentropic, dP/dtheta = -g P Ap dx/dtheta / V) of T_P,
+    # speed derivative of T_I (omega^2) and of the friction (table slope)
+    der = st[_DER]
+    der[0] = ert * Ap * ((Pa - 2.0 * p_cc) * d2a + (Pb - 2.0 * p_cc) * d2b
+                         - g * Ap * (Pa * dxa * dxa / Va + Pb * dxb * dxb / Vb))
+    der[1] = ert * 2.0 * m2_rec * omega * sI + _friction_slope(kc, omega)
+    return T
+
+
+def _advance_sub(st, kc, th0, th1, omega, dt, n, t0, fired):
+    """_advance in n equal sub-steps from angle th0 at time t0 to th1 at t0 + dt (the crank at
+    constant speed omega); returns T_ERT at th1. NaN when a sub-step needs the caller (see
+    _advance): st[_DER][2] = the sub-steps completed before it."""
+    der = st[_DER]
+    dth = (th1 - th0) / n
+    h = dt / n
+    T = 0.0
+    for i in range(1, n + 1):
+        T = _advance(st, kc, th0 + i * dth if i < n else th1, omega, h, 0.0, t0 + i * h if i < n else t0 + dt,
+                     fired)
+        if T != T:
+            der[2] = i - 1
+            return T
+    der[2] = n
     return T
 
 
@@ -424,6 +453,27 @@ def _friction_from_table(kc, omega):
         return math.nan
     g = kc[j] + (u - i) * (kc[j + 1] - kc[j])
     return -g if omega > 0.0 else g
+
+
+def _friction_slope(kc, omega):
+    """dT_F/domega of the tabulated friction (_friction_from_table); 0 beyond the table."""
+    fr_fine_max = kc[57]
+    fr_fine_dw = kc[58]
+    fr_coarse_max = kc[59]
+    fr_coarse_dw = kc[60]
+    fr_coarse_0 = kc[61]
+    w = abs(omega)
+    if w < fr_fine_max:
+        i = int(w / fr_fine_dw)
+        j = _N_KC + i
+        dw = fr_fine_dw
+    elif w < fr_coarse_max:
+        i = int(w / fr_coarse_dw)
+        j = int(fr_coarse_0) + i
+        dw = fr_coarse_dw
+    else:
+        return 0.0
+    return -(kc[j + 1] - kc[j]) / dw
 
 
 def _run_steps(st, kc, th, t, omega, dt, fired, i, n, n_from, acc):
@@ -455,8 +505,11 @@ if _numba is None:  # pragma: no cover
 else:
     try:
         _friction_from_table = _numba.njit("float64(float64[::1], float64)", cache=True)(_friction_from_table)
+        _friction_slope = _numba.njit("float64(float64[::1], float64)", cache=True)(_friction_slope)
         _advance = _numba.njit("float64(float64[:, ::1], float64[::1], float64, float64, float64, float64, "
                                "float64, boolean)", cache=True)(_advance)
+        _advance_sub = _numba.njit("float64(float64[:, ::1], float64[::1], float64, float64, float64, float64, "
+                                   "int64, float64, boolean)", cache=True)(_advance_sub)
         _run_steps = _numba.njit("Tuple((int64, float64, float64, float64))(float64[:, ::1], float64[::1], "
                                  "float64, float64, float64, float64, boolean, int64, int64, int64, float64)",
                                  cache=True)(_run_steps)
@@ -466,6 +519,8 @@ else:
         warnings.warn(f"bodies.cylinder.kernel: numba compilation failed ({exc}); the cylinder step runs "
                       "interpreted")
         _friction_from_table = getattr(_friction_from_table, "py_func", _friction_from_table)
+        _friction_slope = getattr(_friction_slope, "py_func", _friction_slope)
+        _advance_sub = getattr(_advance_sub, "py_func", _advance_sub)
         _advance = getattr(_advance, "py_func", _advance)
         _run_steps = getattr(_run_steps, "py_func", _run_steps)
 

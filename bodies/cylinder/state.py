@@ -10,7 +10,9 @@ _M, _TK, _V, _P, _PPEAK, _TPORT, _TPORT_T = 0, 1, 2, 3, 4, 5, 6       # gas and 
 _ARMED, _BURNING, _XB, _QCYC, _QNEW, _QREQ = 7, 8, 9, 10, 11, 12       # combustion
 _W, _QW, _QC, _HIN, _HEX, _HBB, _MIN, _MEX, _MBB = 13, 14, 15, 16, 17, 18, 19, 20, 21   # bookkeeping
 _OUT = 22                              # T_P, T_I, T_F, T_ERT of the last evaluation
-_N_ROWS = 23
+_DER = 23                              # dT_ERT/dtheta (gas frozen), dT_ERT/domega at the last evaluation;
+                                       # [2]: sub-steps done by the last _advance_sub call
+_N_ROWS = 24
 
 # step constants kc[i], in this order (CylinderEngine._setup_step_constants builds the vector)
 _KC_NAMES = (
