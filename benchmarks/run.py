@@ -10,9 +10,11 @@ Prints, in one run on this machine:
   * the accuracy of each setting against the fine reference of ``hevtwin tune`` (generalized-
     alpha, h = 2e-5) with the tune tolerances, and whether it qualifies;
   * the wall time of ``hevtwin study scenarios/studies/all.toml`` on ``--workers`` processes;
-each at the present defaults and, for context, at a larger step that qualifies in `hevtwin tune`
-for the crank-angle baseline but moves four rows of the regression reference by 2.1-2.9 % of
-j_max (over its 2 %), so it is not the default (solver.step_s = 2.5e-4).
+each at the present defaults (solver.step_s = 2.5e-4 since issue 10s: the pre-step's time
+semantics fixed, the crank-angle engine coupled implicitly and its gas sub-stepped by crank
+angle) and, for context, at the previous settings (h = 1e-4), and with the crank-angle engine at
+h = 5e-4, which qualifies for it but not for the mean engine (the TDS washers' bristle mode,
+~1 kHz, is under-resolved there).
 """
 from __future__ import annotations
 
@@ -35,12 +37,14 @@ from twin.workflows.tune.session import run_once  # noqa: E402
 
 BASELINE = ROOT / "scenarios" / "baseline.toml"
 STUDY = ROOT / "scenarios" / "studies" / "all.toml"
-COARSE = {"solver.step_s": 2.5e-4}           # context only: not the default (see the doc above)
+PREVIOUS = {"solver.step_s": 1e-4}         # context: the default before issue 10s
+COARSE = {"solver.step_s": 5e-4}           # context: qualifies for the crank-angle engine only
 CASES = [  # (label, overrides)
     ("cylinder, default", {}),
-    ("cylinder, h=2.5e-4", COARSE),
+    ("cylinder, previous h=1e-4", PREVIOUS),
+    ("cylinder, h=5e-4", COARSE),
     ("mean, default", {"engine.model": "mean"}),
-    ("mean, h=2.5e-4", {"engine.model": "mean", **COARSE}),
+    ("mean, previous h=1e-4", {"engine.model": "mean", **PREVIOUS}),
 ]
 
 
@@ -89,18 +93,18 @@ def main(argv=None) -> int:
     ap.add_argument("--no-study", action="store_true", help="skip the study set's wall time")
     a = ap.parse_args(argv)
     refs: dict = {}
-    print(f"{'case':22s} {'h [s]':>8s} {'RTF med':>8s} {'min-max':>13s} {'RTF cpu':>8s} {'j_max':>8s} "
+    print(f"{'case':26s} {'h [s]':>8s} {'RTF med':>8s} {'min-max':>13s} {'RTF cpu':>8s} {'j_max':>8s} "
           f"{'t_start':>8s} {'e_jmax':>7s} {'e_jerk':>7s} {'e_w_e':>7s} {'e_tst':>7s}  qualifies")
     for label, ov in CASES:
         sc = api.load_scenario(BASELINE, ov)
         r = rtf(sc, a.repeat)
         e = accuracy(sc, refs)
-        print(f"{label:22s} {sc['solver.step_s']:8.2g} {r['rtf']:8.1f} {r['rtf_min']:6.1f}-{r['rtf_max']:<6.1f} "
+        print(f"{label:26s} {sc['solver.step_s']:8.2g} {r['rtf']:8.1f} {r['rtf_min']:6.1f}-{r['rtf_max']:<6.1f} "
               f"{r['rtf_cpu']:8.1f} {r['j_max']:8.2f} {r['t_start']:8.3f} {100 * e['j_max']:6.2f}% "
               f"{100 * e['jerk']:6.2f}% {100 * e['speed']:6.2f}% {1e3 * e['t_start']:5.2f}ms  "
               f"{'yes' if e['qualifies'] else 'NO'}", flush=True)
     if not a.no_study:
-        for label, ov in (("default", {}), ("h=2.5e-4", COARSE)):
+        for label, ov in (("default", {}), ("h=1e-4", PREVIOUS)):
             print(f"study all.toml, {label:8s} ({a.workers} workers): {study_wall(ov, a.workers):6.1f} s wall",
                   flush=True)
     return 0

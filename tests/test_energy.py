@@ -7,7 +7,8 @@ from twin.scenario import Scenario
 
 @pytest.fixture(scope="module")
 def balance():
-    sc = Scenario.from_dict({"output": {"sample_time_s": 1e-4}})   # record every solver step
+    sc = Scenario.from_dict({})
+    sc = sc.with_overrides({"output.sample_time_s": sc["solver.step_s"]})   # record every solver step
     raw = S.simulate(sc, full_record=True)
     assert raw.status == "ok"
     return energy.balance(raw.series, parameters.build(sc))

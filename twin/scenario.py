@@ -85,7 +85,7 @@ SCHEMA: dict[str, Field] = {
     "solver.integrator": F("generalized_alpha", str,
                            choices=("generalized_alpha", "trapezoidal", "rk44")),
     # below 1e-5 s nothing changes but the cost (the tune reference runs at 2e-5 s)
-    "solver.step_s": F(1e-4, float, 1e-5, 1e-2, unit="s"),
+    "solver.step_s": F(2.5e-4, float, 1e-5, 1e-2, unit="s"),
     "solver.spectral_radius": F(0.8, float, 0.0, 1.0, doc="generalized-alpha rho_inf"),
     "solver.fuse_meshes": F(True, bool, doc="the 12 mesh spring-dampers as one GenericODE2 (false: 12 items)"),
     "solver.newton_relative_tolerance": F(1e-5, float, 0.0, 1e-2, lo_open=True,

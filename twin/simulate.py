@@ -193,6 +193,11 @@ class Simulation:
         self.sensors = plant.add_sensors(full=self.full_record)
         mbs = plant.mbs
         self.end_cap = sc["simulation.end_time_s"]
+        n_end = self.end_cap / h
+        if abs(n_end - round(n_end)) > 1e-6 * max(1.0, n_end):
+            # not a whole number of steps: end at the last whole step (Exudyn would otherwise
+            # stretch every step to end_time / round(n), off the step and the output grid)
+            self.end_cap = max(1, math.floor(n_end)) * h
         self.after = sc["simulation.after_ignition_s"]
         self.log = {k: [] for k in LOG_KEYS}
         self.limited: dict[str, int] = {}

@@ -68,9 +68,12 @@ def test_fmpy_run_matches_hevtwin_run(at_release, reference, scenario):
     m = ref.metrics
     starts = stage_starts(r)
     ts = scenario["control.sample_time_s"]
-    # a request at communication point t acts at the first ECU sample after t (the one at t is taken)
+    # a request at communication point t acts at the ECU sample at t (the ECU samples the state at
+    # a step's start: the sample at t is taken in the next communication step), which the FMU
+    # shows at the first communication point after it
     shift = starts[2] - m["t_release"]
-    assert 0.0 <= shift <= ts + 1e-9
+    assert 0.0 < shift <= ts + 1e-9
+    shift = ts * np.floor(shift / ts + 1e-6)     # the release's shift on the ECU grid (0 here)
     assert starts[3] - starts[2] == pytest.approx(m["t0"] - m["t_release"], abs=ts + 1e-9)
     mf, _ = metrics.start_metrics(r["time"], r["a_vehicle"], {2: starts[2], 3: starts[3], 4: starts[4]},
                                   scenario["metrics.jerk_filter_Hz"], scenario["metrics.window_after_ignition_s"])
@@ -82,8 +85,7 @@ def test_fmpy_run_matches_hevtwin_run(at_release, reference, scenario):
         y = ref.series[col][inside]
         err = np.abs(np.interp(t[inside] + shift, r["time"], r[name]) - y).max() / np.ptp(y)
         # every trace within 1 % of its range over the whole start (the step-wise Simulation
-        # is the one-shot run to the bit, tests/test_stepper.py; what remains is the 1 ms later
-        # release)
+        # is the one-shot run to the bit, tests/test_stepper.py)
         assert err < 0.01, name
 
 
@@ -148,4 +150,4 @@ def test_bad_communication_step_fails_the_step_with_a_message(fmu):
     except Exception:       # an importer may also stop with an error: either way no hang, no crash
         r = None
     assert r is None or r["time"][-1] < 3.75e-4
-    assert "communication step 0.000375 s is not a whole multiple of solver.step_s = 0.0001 s" in messages
+    assert "communication step 0.000375 s is not a whole multiple of solver.step_s = 0.00025 s" in messages

@@ -71,7 +71,8 @@ def _modes() -> Check:
 
 def _energy() -> list[Check]:
     from twin import api, energy, parameters, simulate as S
-    sc = api.load_scenario(BASELINE, {"output.sample_time_s": 1e-4})
+    sc = api.load_scenario(BASELINE)
+    sc = sc.with_overrides({"output.sample_time_s": sc["solver.step_s"]})     # record every solver step
     raw = S.simulate(sc, full_record=True)
     b = energy.balance(raw.series, parameters.build(sc))
     rel = abs(b["residual_J"]) / b["work_in_J"]

@@ -1,0 +1,125 @@
+"""The crank-angle engine's coupling to the solver step (issue 10s): the pre-step's time
+semantics, the gas sub-steps and the implicit (linearised) torque; physics and numerics only."""
+import numpy as np
+import pytest
+
+from bodies.cylinder.kinematics import RPM
+from bodies.engine_cylinder import CylinderEngine
+from twin import api
+from twin.parameters import build
+from twin.scenario import Scenario
+from twin.workflows.tune.measures import compare
+
+BASELINE = "scenarios/baseline.toml"
+SHORT = {"simulation.end_time_s": 0.9, "output.sample_time_s": 1e-3}    # release, cranking, first firings
+OLD = {"solver.engine_coupling": "explicit", "solver.engine_substep_deg": 0.0}
+
+
+def engine(**kw) -> CylinderEngine:
+    sc = Scenario.from_dict({})
+    return CylinderEngine(build(sc).engine, coolant_temp_C=25.0, manifold_pressure_kPa=101.0, ivc_deg=50.0,
+                          initial_crank_angle_deg=95.0, ert_ratio=1.0, **kw)
+
+
+def drive(eng: CylinderEngine, stepper, omega: float, h: float, n: int, fire_at: int | None = None) -> list:
+    th, out = 0.0, []
+    for i in range(n):
+        if fire_at is not None and i == fire_at:
+            eng.fire(60.0)
+        out.append(stepper(th, omega, h))
+        th += omega * h
+    return out
+
+
+def test_one_substep_is_the_plain_step_bit_for_bit():
+    """|omega|·h within one sub-step: the sub-stepping stepper is step_float exactly."""
+    a, b = engine(), engine()
+    w, h = 300 * RPM, 1e-4                       # 0.18 deg per step
+    ta = drive(a, a.float_stepper(), w, h, 3000, fire_at=1500)
+    tb = drive(b, b.substep_stepper(0.5), w, h, 3000, fire_at=1500)
+    assert ta == tb
+    assert a.diagnostics()["pressure_Pa"] == b.diagnostics()["pressure_Pa"]
+
+
+def test_substeps_bring_a_coarse_step_to_the_fine_gas_solution():
+    """At 1200 rpm and h = 1 ms (7.2 deg of crank per solver step) the gas states advanced in
+    0.5 deg sub-steps give the torque of a 0.25 deg stepping (within its own first-order error)
+    at every step end, the single coarse step misses it by far more (compression, combustion)."""
+    w, h, n, m = 1200 * RPM, 1e-3, 400, 32        # 6 cycles, firing from step 100; fine: 0.225 deg
+    fine = engine()
+    t_fine = np.asarray(drive(fine, fine.float_stepper(), w, h / m, m * n, fire_at=m * 100))[m - 1::m]
+    coarse, sub = engine(), engine()
+    t_coarse = np.asarray(drive(coarse, coarse.float_stepper(), w, h, n, fire_at=100))
+    t_sub = np.asarray(drive(sub, sub.substep_stepper(0.5), w, h, n, fire_at=100))
+    scale = np.max(np.abs(t_fine))
+    e_coarse = np.max(np.abs(t_coarse - t_fine)) / scale
+    e_sub = np.max(np.abs(t_sub - t_fine)) / scale
+    assert sub.n_combustions == fine.n_combustions == coarse.n_combustions > 10
+    assert e_sub < 0.25 * e_coarse
+    assert e_sub < 0.05
+
+
+@pytest.mark.parametrize("theta", [0.3, 1.2, 1.5, 2.2, 3.0, 4.4])
+def test_linearisation_is_the_torque_derivative(theta):
+    """K = dT/dtheta with the gas frozen (isentropic) and D = dT/domega, as the plant's implicit
+    coupling uses them, equal central differences of CylinderEngine.torque (at a low speed,
+    where the inertia torque's angle dependence, left out of K, is negligible)."""
+    eng = engine()
+    w, h = 10.0, 1e-4
+    th = 0.0
+    while th < theta:
+        eng.step(th, w, h)
+        th += w * h
+    K, D = eng.linearisation()
+    d = 1e-6
+    K_fd = (eng.torque(eng._theta + d, w) - eng.torque(eng._theta - d, w)) / (2 * d)
+    D_fd = (eng.torque(eng._theta, w + 1e-3) - eng.torque(eng._theta, w - 1e-3)) / 2e-3
+    assert K == pytest.approx(K_fd, rel=0.02, abs=0.5)
+    assert D == pytest.approx(D_fd, rel=1e-3, abs=1e-5)
+
+
+def run(h: float, **kw) -> dict:
+    r = api.run(BASELINE, {**SHORT, "solver.step_s": h, **kw})
+    assert r.metrics["status"] == "ok"
+    return {"metrics": r.metrics, "series": {k: np.asarray(v) for k, v in r.series.items()}}
+
+
+@pytest.fixture(scope="module")
+def fine():
+    return run(5e-5)
+
+
+def test_implicit_coupling_equals_the_explicit_one_as_h_goes_to_0(fine):
+    """The two couplings differ by O(h): at h = 5e-5 by < 0.05 % of the engine speed trace and
+    < 0.3 % of j_max; at 1e-3 the explicit one (held torque, one gas step per solver step) is
+    several times further from the fine run."""
+    e_fine, _ = compare(fine, run(5e-5, **OLD))
+    assert e_fine["speed"] < 5e-4 and e_fine["j_max"] < 3e-3
+    e_new, _ = compare(fine, run(1e-3))
+    e_old, _ = compare(fine, run(1e-3, **OLD))
+    assert e_new["speed"] < 0.5 * e_old["speed"]
+    assert e_new["speed"] > 4 * e_fine["speed"]          # still the coarse step's own error, not zero
+
+
+@pytest.mark.parametrize("h", [2.5e-4, 5e-4, 1e-3])
+def test_coarse_steps_stay_at_the_fine_solution(fine, h):
+    """Engine speed within 0.5 %, j_max within 1 %, t_start within one ECU sample of the fine
+    run (the tune tolerances) from the default step up to 1 ms."""
+    e, _ = compare(fine, run(h))
+    assert e["speed"] < 5e-3
+    assert e["j_max"] < 1e-2
+    assert e["t_start"] <= 1e-3 + 1e-9
+
+
+def test_ecu_samples_the_state_at_the_start_of_a_step():
+    """Exudyn calls the pre-step with the END time of the step it is about to solve; the ECU
+    samples the state there, at the step's start: its first sample is at t = 0 and every
+    sample on the k·ts grid, whatever the step."""
+    for h in (1e-4, 5e-4):
+        r = api.run(BASELINE, {"engine.model": "mean", "simulation.end_time_s": 0.05, "solver.step_s": h,
+                               "output.sample_time_s": 1e-3})
+        t = np.asarray(r.ecu_log["t"])
+        ts = 1e-3
+        assert t[0] == 0.0
+        assert np.max(np.abs(t - ts * np.arange(len(t)))) < 1e-9
+        assert len(t) == int(round(0.05 / ts))
