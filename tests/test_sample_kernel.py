@@ -187,7 +187,7 @@ def _stepwise(sc):
             sim.set_battery_limits(charge_kW=20.0, discharge_kW=14.0)
         if k == 150:
             sim.set_battery_limits()
-        sim.advance_to(min(round(sim.time_s / sim.h) + (7 if k % 2 else 30), 7000) * sim.h)
+        sim.advance_to(min(round(sim.time_s / sim.h) + (7 if k % 2 else 30), sim.ss.timeIntegration.numberOfSteps) * sim.h)
         outs.append(sim.outputs())
     return outs, sim.finish()
 
