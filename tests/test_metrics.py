@@ -1,4 +1,6 @@
 """Jerk processing against an analytic signal."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -30,3 +32,34 @@ def test_window_and_start_time():
     assert m["t_start"] == pytest.approx(0.3)
     assert m["jerk_window_s"] == [0.1, 0.6]
     assert m["j_max"] < 1e-6                         # the step lies outside [0.1, 0.6]
+
+
+@pytest.mark.parametrize("wn", [0.005, 0.0245, 0.1, 0.5, 0.95])
+def test_jerk_filter_is_scipys_zero_phase_butterworth(wn):
+    """twin/butterworth.py (no scipy.signal import in a run) is the filter scipy's
+    sosfiltfilt(butter(2, wn, output="sos"), padtype="even") computes, to round-off."""
+    from scipy.signal import butter, sosfiltfilt
+    from twin import butterworth
+    x = np.cumsum(np.random.default_rng(3).normal(size=1500)) + 2.0
+    ref = sosfiltfilt(butter(2, wn, output="sos"), x, padtype="even")
+    got = butterworth.filtfilt(butterworth.butter2(wn), x)
+    assert np.max(np.abs(got - ref)) < 1e-11 * np.max(np.abs(ref))
+
+
+def test_filter_rejects_what_it_cannot_filter():
+    from twin import butterworth
+    with pytest.raises(ValueError, match="Nyquist"):
+        butterworth.butter2(1.0)
+    with pytest.raises(ValueError, match="more than 9 samples"):
+        butterworth.filtfilt(butterworth.butter2(0.1), np.ones(9))
+
+
+def test_a_run_does_not_import_scipy_signal():
+    """scipy.signal costs ~1 s of import in every fresh process (each study worker)."""
+    import subprocess
+    import sys
+    code = ("import sys; from twin import api; api.run('scenarios/baseline.toml', "
+            "{'engine.model': 'mean', 'simulation.end_time_s': 0.3}); print('scipy.signal' in sys.modules)")
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root)
+    assert out.stdout.strip().endswith("False")

@@ -22,30 +22,37 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
 from controllers.sequencer import CRANK, ECVT, RELEASE
 
+from .butterworth import butter2, filtfilt
+
 
 def lowpass(x: np.ndarray, dt_s: float, cutoff_Hz: float) -> np.ndarray:
-    """Zero-phase 2nd-order Butterworth low-pass (forward-backward)."""
+    """Zero-phase 2nd-order Butterworth low-pass (forward-backward; twin/butterworth.py, the
+    same filter as scipy.signal.sosfiltfilt of butter(2, ...) with even padding)."""
     nyq = 0.5 / dt_s
     if cutoff_Hz >= nyq:
         return np.asarray(x, dtype=float).copy()
-    sos = butter(2, cutoff_Hz / nyq, output="sos")
-    return sosfiltfilt(sos, x, padtype="even")
+    return filtfilt(butter2(cutoff_Hz / nyq), x)
 
 
 def jerk(t: np.ndarray, a: np.ndarray, cutoff_Hz: float) -> np.ndarray:
     """Filtered derivative of the acceleration [m/s³] on the (uniform) sample grid."""
+    return _jerk(t, a, cutoff_Hz)[0]
+
+
+def _jerk(t: np.ndarray, a: np.ndarray, cutoff_Hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """(jerk, the low-passed acceleration it is the derivative of)."""
     dt = float(np.median(np.diff(t)))
-    return np.gradient(lowpass(a, dt, cutoff_Hz), t)
+    a_f = lowpass(a, dt, cutoff_Hz)
+    return np.gradient(a_f, t), a_f
 
 
 def start_metrics(t: np.ndarray, a_v: np.ndarray, stage_start_s: dict, cutoff_Hz: float,
                   window_after_s: float) -> tuple[dict, np.ndarray]:
     """Metrics dict and the jerk trace."""
-    j = jerk(t, a_v, cutoff_Hz)
+    j, a_f = _jerk(t, a_v, cutoff_Hz)
     t_rel = stage_start_s.get(RELEASE)
     t0 = stage_start_s.get(CRANK)
     tf = stage_start_s.get(ECVT)
@@ -62,6 +69,6 @@ def start_metrics(t: np.ndarray, a_v: np.ndarray, stage_start_s: dict, cutoff_Hz
         "jerk_filter_Hz": cutoff_Hz,
         "j_rms": float(np.sqrt(np.mean(j[w] ** 2))) if w.any() else math.nan,
         "a_v_initial": float(a_v[0]),
-        "a_v_min_window": float(np.min(lowpass(a_v, float(np.median(np.diff(t))), cutoff_Hz)[w])) if w.any() else math.nan,
+        "a_v_min_window": float(np.min(a_f[w])) if w.any() else math.nan,
     }
     return m, j
