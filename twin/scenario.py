@@ -23,6 +23,12 @@ from .errors import ScenarioError
 OPTIONAL = object()   # default of a key that may be absent ("none")
 
 
+class ByEngineModel(dict):
+    """Default of a key that depends on ``engine.model`` (engine model -> value): resolved when
+    the key is read and in the written scenario, so an engine-model override takes its own value
+    and an explicitly set value wins."""
+
+
 @dataclass(frozen=True)
 class Field:
     default: Any
@@ -84,12 +90,26 @@ SCHEMA: dict[str, Field] = {
     "vehicle.dynamometer": F(False, bool, doc="bench test: a speed-holding dynamometer replaces the vehicle"),
     "solver.integrator": F("generalized_alpha", str,
                            choices=("generalized_alpha", "trapezoidal", "rk44")),
-    # below 1e-5 s nothing changes but the cost (the tune reference runs at 2e-5 s)
-    "solver.step_s": F(2.5e-4, float, 1e-5, 1e-2, unit="s"),
+    # below 1e-5 s nothing changes but the cost (the tune reference runs at 2e-5 s). Default per
+    # engine model (issue 10n, both qualify in `hevtwin tune` against the tight-Newton reference):
+    # the crank-angle engine 5e-4 s; the mean-value engine 2.5e-4 s (its TDS washer stick-slip,
+    # the bristle mode, is under-resolved at 5e-4 s)
+    "solver.step_s": F(ByEngineModel(cylinder=5e-4, mean=2.5e-4), float, 1e-5, 1e-2, unit="s",
+                       doc="solver step (default: 5e-4 crank-angle engine, 2.5e-4 mean-value engine)"),
     "solver.spectral_radius": F(0.8, float, 0.0, 1.0, doc="generalized-alpha rho_inf"),
     "solver.fuse_meshes": F(True, bool, doc="the 12 mesh spring-dampers as one GenericODE2 (false: 12 items)"),
-    "solver.newton_relative_tolerance": F(1e-5, float, 0.0, 1e-2, lo_open=True,
+    "solver.newton_relative_tolerance": F(1e-6, float, 0.0, 1e-2, lo_open=True,
                                           doc="implicit solvers' Newton tolerance (relative residual)"),
+    # modified Newton keeps its Jacobian while each iteration cuts the residual by at least this
+    # factor and renews it otherwise (Exudyn's newton.modifiedNewtonContractivity; Exudyn's own
+    # default 0.5 keeps the Jacobian of t = 0, B1 locked, for the whole run: ~4.6 iterations per step
+    # and a Newton solve that stops short of the converged solution at the TDS stick-slip)
+    "solver.newton_contractivity": F(0.1, float, 0.0, 1.0, lo_open=True,
+                                     doc="modified Newton: renew the Jacobian when an iteration cuts "
+                                         "the residual by less than this factor"),
+    "solver.newton_jacobian_every_step": F(False, bool,
+                                           doc="renew the Newton Jacobian at every step (the tune "
+                                               "reference's tight solve; slower)"),
     "solver.engine_coupling": F("implicit", str, choices=("implicit", "explicit"),
                                 doc="crank-angle engine torque: linearised in the crank's motion within the "
                                     "step (implicit) or its predicted end value held (explicit)"),
@@ -213,6 +233,8 @@ class Scenario:
     # --- access ---
     def __getitem__(self, key: str) -> Any:
         v = self.values[key]
+        if isinstance(v, ByEngineModel):
+            return v[self.values["engine.model"]]
         return None if v is OPTIONAL else v
 
     def data_overrides(self, component: str) -> dict[str, Any]:
@@ -236,8 +258,8 @@ class Scenario:
         return data
 
     def explicit(self) -> dict[str, Any]:
-        """Resolved values, with absent optional keys left out."""
-        return {k: v for k, v in self.values.items() if v is not OPTIONAL}
+        """Resolved values (engine-model defaults made concrete), with absent optional keys left out."""
+        return {k: self[k] for k, v in self.values.items() if v is not OPTIONAL}
 
     def to_tree(self) -> dict:
         tree: dict = {}

@@ -224,7 +224,10 @@ class Simulation:
             ti.generalizedAlpha.useIndex2Constraints = True
         ss.solutionSettings.writeSolutionToFile = False
         ss.solutionSettings.sensorsWritePeriod = self.out_dt = sc["output.sample_time_s"]
-        ss.timeIntegration.newton.relativeTolerance = sc["solver.newton_relative_tolerance"]
+        newton = ti.newton
+        newton.relativeTolerance = sc["solver.newton_relative_tolerance"]
+        newton.modifiedNewtonContractivity = sc["solver.newton_contractivity"]
+        newton.modifiedNewtonJacUpdatePerStep = sc["solver.newton_jacobian_every_step"]
         ss.displayStatistics = False
         ss.displayComputationTime = False
         self.solver = _solver(sc["solver.integrator"])

@@ -28,6 +28,12 @@ QUICK_STEPS = (1e-4, 5e-4, 1e-3)
 
 REFERENCE_INTEGRATOR = "generalized_alpha"
 REFERENCE_STEP_S = 2e-5
+#: the reference's Newton solve (implicit integrators): converged tightly, the Jacobian renewed
+#: every step. With the run defaults' loose solve (relative tolerance 1e-5, the first Jacobian kept)
+#: the 2e-5 reference itself stopped short: the mean engine's TDS stick-slip at 0.41 s took another
+#: course (jerk trace 8 % off, j_max 0.5 %) than the converged solution, which RK44 at 2e-5 and
+#: 1e-5 and generalized-alpha at 1e-5 with this solve all give (within 0.01 %).
+REFERENCE_NEWTON = {"solver.newton_relative_tolerance": 1e-8, "solver.newton_jacobian_every_step": True}
 
 _MULTIPLE_RTOL = 1e-6
 
@@ -40,22 +46,27 @@ class Setting:
     spectral_radius: float
     control_sample_s: float
     output_sample_s: float
+    tight_newton: bool = False      # REFERENCE_NEWTON instead of the scenario's Newton settings
 
     def overrides(self) -> dict[str, Any]:
-        return {"solver.integrator": self.integrator, "solver.step_s": self.step_s,
-                "solver.spectral_radius": self.spectral_radius,
-                "control.sample_time_s": self.control_sample_s,
-                "output.sample_time_s": self.output_sample_s}
+        o = {"solver.integrator": self.integrator, "solver.step_s": self.step_s,
+             "solver.spectral_radius": self.spectral_radius,
+             "control.sample_time_s": self.control_sample_s,
+             "output.sample_time_s": self.output_sample_s}
+        if self.tight_newton:
+            o.update(REFERENCE_NEWTON)
+        return o
 
     def key(self) -> tuple:
         return (self.integrator, _r(self.step_s), _r(self.spectral_radius), _r(self.control_sample_s),
-                _r(self.output_sample_s))
+                _r(self.output_sample_s), self.tight_newton)
 
     def label(self) -> str:
         s = f"{self.integrator} h={self.step_s:g}"
         if self.integrator == "generalized_alpha":
             s += f" rho={self.spectral_radius:g}"
-        return s + f" ecu={self.control_sample_s:g} out={self.output_sample_s:g}"
+        s += f" ecu={self.control_sample_s:g} out={self.output_sample_s:g}"
+        return s + (" tight Newton" if self.tight_newton else "")
 
 
 def _r(x: float) -> float:
@@ -113,7 +124,11 @@ def base_setting(sc) -> Setting:
 
 def reference_setting(base: Setting, integrator: str = REFERENCE_INTEGRATOR,
                       step_s: float = REFERENCE_STEP_S) -> Setting:
-    ref = Setting(integrator, step_s, base.spectral_radius, base.control_sample_s, base.output_sample_s)
+    """The fine reference: the scenario's sample times and rho_inf at a fine step; an implicit
+    integrator solves Newton tightly (REFERENCE_NEWTON), so the reference is the converged solution
+    and not the run defaults' looser solve."""
+    ref = Setting(integrator, step_s, base.spectral_radius, base.control_sample_s, base.output_sample_s,
+                  tight_newton=integrator != "rk44")
     problems = validate_setting(ref)
     if problems:
         raise ScenarioError("reference setting: " + "; ".join(problems)
