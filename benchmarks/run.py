@@ -10,11 +10,12 @@ Prints, in one run on this machine:
   * the accuracy of each setting against the fine reference of ``hevtwin tune`` (generalized-
     alpha, h = 2e-5) with the tune tolerances, and whether it qualifies;
   * the wall time of ``hevtwin study scenarios/studies/all.toml`` on ``--workers`` processes;
-each at the present defaults (solver.step_s = 2.5e-4 since issue 10s: the pre-step's time
-semantics fixed, the crank-angle engine coupled implicitly and its gas sub-stepped by crank
-angle) and, for context, at the previous settings (h = 1e-4), and with the crank-angle engine at
-h = 5e-4, which qualifies for it but not for the mean engine (the TDS washers' bristle mode,
-~1 kHz, is under-resolved there).
+each at the present defaults (issue 10n: solver.step_s per engine model, 5e-4 crank-angle and
+2.5e-4 mean-value; Newton relative tolerance 1e-6 with the Jacobian renewed when an iteration
+contracts by less than 0.1) and, for context, at the previous defaults (issue 10s: h = 2.5e-4 for
+both, relative tolerance 1e-5, the first Jacobian kept for the whole run), and the crank-angle
+engine at h = 1e-3 (output every 1 ms: qualifies, but halves the output grid). The reference is
+the tune reference: generalized-alpha at 2e-5 with the tight Newton solve (REFERENCE_NEWTON).
 """
 from __future__ import annotations
 
@@ -37,14 +38,15 @@ from twin.workflows.tune.session import run_once  # noqa: E402
 
 BASELINE = ROOT / "scenarios" / "baseline.toml"
 STUDY = ROOT / "scenarios" / "studies" / "all.toml"
-PREVIOUS = {"solver.step_s": 1e-4}         # context: the default before issue 10s
-COARSE = {"solver.step_s": 5e-4}           # context: qualifies for the crank-angle engine only
+PREVIOUS = {"solver.step_s": 2.5e-4, "solver.newton_relative_tolerance": 1e-5,   # issue 10s defaults
+            "solver.newton_contractivity": 0.5}
+COARSE = {"solver.step_s": 1e-3, "output.sample_time_s": 1e-3}   # context: crank-angle engine at 1 ms
 CASES = [  # (label, overrides)
     ("cylinder, default", {}),
-    ("cylinder, previous h=1e-4", PREVIOUS),
-    ("cylinder, h=5e-4", COARSE),
+    ("cylinder, previous (10s)", PREVIOUS),
+    ("cylinder, h=1e-3 out=1e-3", COARSE),
     ("mean, default", {"engine.model": "mean"}),
-    ("mean, previous h=1e-4", {"engine.model": "mean", **PREVIOUS}),
+    ("mean, previous (10s)", {"engine.model": "mean", **PREVIOUS}),
 ]
 
 
@@ -104,7 +106,7 @@ def main(argv=None) -> int:
               f"{100 * e['jerk']:6.2f}% {100 * e['speed']:6.2f}% {1e3 * e['t_start']:5.2f}ms  "
               f"{'yes' if e['qualifies'] else 'NO'}", flush=True)
     if not a.no_study:
-        for label, ov in (("default", {}), ("h=1e-4", PREVIOUS)):
+        for label, ov in (("default", {}), ("previous", PREVIOUS)):
             print(f"study all.toml, {label:8s} ({a.workers} workers): {study_wall(ov, a.workers):6.1f} s wall",
                   flush=True)
     return 0

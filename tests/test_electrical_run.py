@@ -7,7 +7,7 @@ from twin import api
 
 @pytest.fixture(scope="module")
 def fine_run():
-    return api.run("scenarios/baseline.toml", {"output.sample_time_s": 2.5e-4})   # every solver step
+    return api.run("scenarios/baseline.toml", {"output.sample_time_s": 2.5e-4, "solver.step_s": 2.5e-4})  # every step
 
 
 def test_battery_energy_closes(fine_run):

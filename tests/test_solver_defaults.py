@@ -1,0 +1,69 @@
+"""Issue 10n: the per-engine default step, the default Newton settings against a tight Newton
+solve, and the tune reference's tight Newton."""
+import pytest
+
+from twin import api
+from twin.scenario import Scenario
+from twin.workflows.tune.ladder import REFERENCE_NEWTON, Setting, base_setting, reference_setting
+from twin.workflows.tune.measures import compare
+from twin.workflows.tune.session import run_once
+
+BASE = "scenarios/baseline.toml"
+TIGHT = {"solver.newton_relative_tolerance": 1e-8, "solver.newton_jacobian_every_step": True}
+
+
+def test_default_step_follows_the_engine_model():
+    sc = api.load_scenario(BASE)
+    assert sc["engine.model"] == "cylinder" and sc["solver.step_s"] == 5e-4
+    mean = sc.with_overrides({"engine.model": "mean"})
+    assert mean["solver.step_s"] == 2.5e-4
+    # the written (fully resolved) scenario shows the concrete value, and reruns with it
+    assert "step_s = 0.0005" in sc.to_toml() and "step_s = 0.00025" in mean.to_toml()
+    again = Scenario.from_dict(api.load_scenario(BASE).to_tree())
+    assert again["solver.step_s"] == 5e-4 and again.hash() == sc.hash()
+
+
+def test_an_explicit_step_wins_over_the_engine_default():
+    sc = api.load_scenario(BASE, {"solver.step_s": 1e-4})
+    assert sc["solver.step_s"] == 1e-4
+    assert sc.with_overrides({"engine.model": "mean"})["solver.step_s"] == 1e-4
+    tree = {"engine": {"model": "mean"}, "solver": {"step_s": 5e-4}}
+    assert Scenario.from_dict(tree)["solver.step_s"] == 5e-4
+    assert Scenario.from_dict({"engine": {"model": "mean"}})["solver.step_s"] == 2.5e-4
+
+
+def test_tune_reference_solves_newton_tightly():
+    base = base_setting(api.load_scenario(BASE))
+    ref = reference_setting(base)
+    assert ref.tight_newton and "tight Newton" in ref.label()
+    assert all(ref.overrides()[k] == v for k, v in REFERENCE_NEWTON.items())
+    assert not reference_setting(base, "rk44", 1e-5).tight_newton      # no Newton to tighten
+    assert not base.tight_newton and "solver.newton_relative_tolerance" not in base.overrides()
+
+
+def _run(sc, **over):
+    s = base_setting(sc)
+    out = run_once(sc.with_overrides(over), s) if over else run_once(sc, s)
+    return out
+
+
+@pytest.mark.parametrize("model", ["mean", "cylinder"])
+def test_default_newton_converges_to_the_tight_solve(model):
+    """At the default step, the default Newton settings (tolerance 1e-6, Jacobian renewed at
+    contractivity 0.1) give the tight solve's result (1e-8, Jacobian every step) well within the
+    tune tolerances (the first-Jacobian solve of before missed it: mean jerk trace 8 %)."""
+    sc = api.load_scenario(BASE, {"engine.model": model})
+    default = _run(sc)
+    tight = _run(sc, **TIGHT)
+    e, _ = compare(tight, default)
+    assert e["j_max"] < 2e-3 and e["jerk"] < 0.02 and e["speed"] < 2e-3 and e["t_start"] < 1e-9, e
+
+
+def test_mean_engine_converges_under_step_refinement():
+    """Mean engine at the default step against half of it (same Newton settings)."""
+    sc = api.load_scenario(BASE, {"engine.model": "mean"})
+    coarse = _run(sc)
+    fine = run_once(sc, Setting("generalized_alpha", 1.25e-4, sc["solver.spectral_radius"],
+                                sc["control.sample_time_s"], sc["output.sample_time_s"]))
+    e, _ = compare(fine, coarse)
+    assert e["j_max"] < 2e-3 and e["jerk"] < 0.01 and e["speed"] < 1e-3 and e["t_start"] < 1e-9, e
