@@ -113,7 +113,7 @@ SCHEMA: dict[str, Field] = {
     "solver.engine_coupling": F("implicit", str, choices=("implicit", "explicit"),
                                 doc="crank-angle engine torque: linearised in the crank's motion within the "
                                     "step (implicit) or its predicted end value held (explicit)"),
-    "solver.engine_substep_deg": F(0.5, float, 0.0, 10.0, unit="deg",
+    "solver.engine_substep_deg": F(1.0, float, 0.0, 10.0, unit="deg",
                                    doc="crank-angle engine: gas states advanced in sub-steps of at most this "
                                        "crank angle per solver step (0: one step per solver step)"),
     # at least one step of the coarsest solver.step_s (a shorter run has no step to take)
