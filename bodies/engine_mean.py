@@ -15,6 +15,23 @@ import numpy as np
 
 from . import engine_friction as ef
 
+_MATH_OPS = (abs, math.tanh, math.exp, max)
+
+
+def net_torque_Nm(t_s, omega_rad_s, coef, band_rad_s, tau_s, t_fire_s, demand_Nm, ops=_MATH_OPS):
+    """The mean engine's crank torque at time t and crank speed w: the motoring map
+    -(a0 + a1·|w| + a2·w²)·tanh(w/band), blended to the demand by s = exp(-max(t - t_fire, 0)/tau)
+    after firing (unfired: t_fire = +inf, s = 1, the map exactly).
+
+    ``ops`` = (abs, tanh, exp, max): Python's for floats, ``exudyn.symbolic``'s to record the same
+    expression as a C++ user function (twin.plant), evaluated at every Newton iterate."""
+    f_abs, f_tanh, f_exp, f_max = ops
+    a0, a1, a2 = coef
+    w = omega_rad_s
+    t_mot = -(a0 + a1 * f_abs(w) + a2 * w * w) * f_tanh(w / band_rad_s)
+    s = f_exp(-f_max(t_s - t_fire_s, 0.0) / tau_s)
+    return t_mot * s + demand_Nm * (1.0 - s)
+
 
 class MeanEngine:
     """Cycle-averaged engine. The ripple of the firing/compression pulses is absent."""
@@ -28,6 +45,7 @@ class MeanEngine:
         self.tau_s = engine["mean"]["torque_lag_s"]
         self._band = engine["friction"]["zero_speed_band_rad_s"]
         self._coef = ef.motoring_loss_coefficients(coolant_temp_C, manifold_pressure_kPa, engine)
+        self.on_change = None       # called (no arguments) after fire/set_demand/reset: twin.plant
         self.reset()
 
     def reset(self) -> None:
@@ -35,6 +53,17 @@ class MeanEngine:
         self.demand_Nm = 0.0
         self._t_fire = 0.0
         self._t = 0.0
+        self._changed()
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change()
+
+    def torque_params(self) -> dict:
+        """The arguments of :func:`net_torque_Nm` but time and speed (t_fire = inf unfired)."""
+        return {"coef": tuple(float(c) for c in self._coef), "band_rad_s": float(self._band),
+                "tau_s": float(self.tau_s), "t_fire_s": self._t_fire if self.fired else math.inf,
+                "demand_Nm": self.demand_Nm}
 
     def mean_motoring_torque_Nm(self, omega_rad_s):
         """Map torque of the unfired engine (friction + pumping), against the rotation; the same
@@ -56,13 +85,21 @@ class MeanEngine:
         a0, a1, a2 = self._coef
         return -(a0 + a1 * abs(w) + a2 * w * w) * math.tanh(w / self._band)
 
-    def fire(self, torque_demand_Nm: float) -> None:
+    def fire(self, torque_demand_Nm: float, t_s: float | None = None) -> None:
+        """Ignite at t_s (default: the time of the last torque evaluation)."""
         self.fired = True
         self.demand_Nm = float(torque_demand_Nm)
-        self._t_fire = self._t
+        self._t_fire = self._t if t_s is None else float(t_s)
+        self._changed()
 
     def set_demand(self, torque_demand_Nm: float) -> None:
         self.demand_Nm = float(torque_demand_Nm)
+        self._changed()
+
+    def torque_value(self, t_s: float, omega_rad_s: float) -> float:
+        """:meth:`torque_at` without moving the engine's clock."""
+        return net_torque_Nm(t_s, omega_rad_s, self._coef, self._band, self.tau_s,
+                             self._t_fire if self.fired else math.inf, self.demand_Nm)
 
     def torque_at(self, t_s: float, omega_rad_s: float) -> float:
         """Net crank torque at time t: motoring map, blended to the demand by the lag after firing."""

@@ -30,6 +30,14 @@ def road_force_N(v_m_s, veh: dict, grade_rad: float = 0.0):
     return (aero + roll) * sgn + veh["mass_kg"] * veh["gravity_m_s2"] * math.sin(grade_rad)
 
 
+def road_torque_Nm(w_v_rad_s, k_v, aero, roll, grade, band, tanh=math.tanh):
+    """Road torque on the ring-referred vehicle coordinate at its speed w_v (v = k_v·w_v):
+    -((aero·v² + roll)·tanh(v/band) + grade)·k_v. ``tanh``: math's for floats, exudyn.symbolic's
+    to record the same expression as a C++ user function (twin.plant)."""
+    v = w_v_rad_s * k_v
+    return -((aero * v * v + roll) * tanh(v / band) + grade) * k_v
+
+
 class RoadLoad:
     """Road torque on the ring-referred vehicle coordinate as a fast scalar function of its speed."""
 
@@ -42,8 +50,11 @@ class RoadLoad:
         self.grade = veh["mass_kg"] * veh["gravity_m_s2"] * math.sin(grade_rad)
         self.band = veh["zero_speed_band_m_s"]
 
+    def params(self) -> tuple:
+        """(k_v, aero, roll, grade, band): :func:`road_torque_Nm`'s constants."""
+        return self.k_v, self.aero, self.roll, self.grade, self.band
+
     def __call__(self, w_v_rad_s: float) -> float:
         if not self.active:
             return 0.0
-        v = w_v_rad_s * self.k_v
-        return -((self.aero * v * v + self.roll) * math.tanh(v / self.band) + self.grade) * self.k_v
+        return road_torque_Nm(w_v_rad_s, self.k_v, self.aero, self.roll, self.grade, self.band)

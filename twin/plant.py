@@ -5,7 +5,8 @@ ObjectRotationalMass1D; the 12 linear meshes are one fused ObjectGenericODE2
 (constant k·g·gᵀ and c·g·gᵀ matrices, evaluated in C++); shafts are
 CoordinateSpringDampers; the TDS and the brakes are CoordinateSpringDamperExt
 items (bristle friction, limit stops); engine, motor and road torques are
-LoadCoordinate items with load user functions.
+LoadCoordinate items with load user functions; the mean engine's torque and the road load are
+symbolic spring-damper forces to ground (functions of the speed, evaluated in C++).
 """
 from __future__ import annotations
 
@@ -201,8 +202,11 @@ class ExudynPlant:
         # ripple torque enters as a symbolic load function, linear in time across the step
         # between the torque at the step's start and the predicted torque at its end
         # (``update_engine_load``; generalized-alpha evaluates loads at the step's end, so the
-        # end value is what acts). The mean-value engine has no ripple: its torque at the
-        # step's end (from the speed at its start) is set as the load value.
+        # end value is what acts). The mean-value engine has no ripple: its torque is an analytic
+        # function of time and crank speed (bodies.engine_mean.net_torque_Nm), by default recorded
+        # as a symbolic spring-damper force to ground that the solver evaluates at every Newton
+        # iterate ("implicit": no per-step Python; its parameters change only at firing); with
+        # "explicit" its value at the step's end from the speed at its start is set per step.
         self.engine_ripple = None if hasattr(engine, "torque_at") else LinearInStep(initial_Nm=0.0)
         self._engine_t_end = None
         self._engine_updater = None
@@ -216,25 +220,34 @@ class ExudynPlant:
         # Newton iteration then sees the gas spring near TDC instead of its value extrapolated
         # over the step. T1 stays the load (LinearInStep); the item adds the correction only.
         self.engine_implicit = self.engine_ripple is not None and engine_coupling == "implicit"
+        self.engine_mean_implicit = self.engine_ripple is None and engine_coupling == "implicit"
         self.engine_substep_deg = float(engine_substep_deg)
 
         self.loads = {
             "mg1": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["mg1"]], load=0.0)),
             "mg2": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["mg2"]], load=0.0)),
             "engine": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["engine"]], load=0.0)),
-            # road load: slow (varies < 0.1 %/ms), refreshed from the pre-step every ECU sample
-            "road": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["vehicle"]],
-                                               load=self.road_torque(float(v0[INDEX["vehicle"]])))),
+            # road load: zero; the road torque is the symbolic spring-damper ``road_item`` below
+            "road": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["vehicle"]], load=0.0)),
         }
         self._symbolic = [self.mg1.attach(mbs, self.loads["mg1"]), self.mg2.attach(mbs, self.loads["mg2"])]
+        self.engine_correction = None
         if self.engine_ripple is not None:
             self._symbolic.append(self.engine_ripple.attach(mbs, self.loads["engine"]))
+        elif self.engine_mean_implicit:         # the load stays 0: the torque is the item's force
+            self.engine_correction, sym = self._add_mean_engine(m_ground, M[INDEX["engine"]])
+            self._symbolic.append(sym)
         else:
             self.engine_const = StepConstant(0.0)
             self._symbolic.append(self.engine_const.attach(mbs, self.loads["engine"]))
-        self.engine_correction = None
         if self.engine_implicit:
             self.engine_correction, sym = self._add_engine_correction(m_ground, M[INDEX["engine"]])
+            self._symbolic.append(sym)
+        # Road load (aero + rolling + grade) of the vehicle speed, a symbolic spring-damper force
+        # to ground evaluated at every Newton iterate (bodies.vehicle.road_torque_Nm; no Python).
+        self.road_item = None
+        if self.road_torque.active:
+            self.road_item, sym = self._add_road_load(m_ground, M[INDEX["vehicle"]])
             self._symbolic.append(sym)
         self._n_vehicle = self.nodes[INDEX["vehicle"]]
         self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
@@ -258,6 +271,71 @@ class ExudynPlant:
         sym = CreateSymbolicUserFunction(self.mbs, uf, "springForceUserFunction", obj)
         self.mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
         return obj, sym
+
+    def _add_mean_engine(self, m_ground: int, m_engine: int):
+        """The mean engine's torque T(t, w) (bodies.engine_mean.net_torque_Nm) as a
+        CoordinateSpringDamper (ground, crank) with the symbolic force f = -T(t, deltaL_t)
+        (Exudyn: -f acts on the crank; deltaL_t is the crank speed). Firing time and demand are
+        symbolic variables, set by ``_publish_mean`` whenever the engine fires or its demand
+        changes (``MeanEngine.on_change``); the map's constants are recorded as numbers."""
+        from exudyn.advancedUtilities import CreateSymbolicUserFunction
+
+        from bodies.engine_mean import net_torque_Nm
+        self.engine_mean_prefix = pre = f"emean{id(self)}_"
+        k_tf, k_Td = pre + "tf", pre + "Td"
+        self._mean_keys = (k_tf, k_Td)
+        par = self.engine.torque_params()
+        coef, band, tau = par["coef"], par["band_rad_s"], par["tau_s"]
+        esym, var = exu.symbolic, exu.symbolic.variables
+        ops = (esym.abs, esym.tanh, esym.exp, esym.max)
+        var.Set(k_tf, par["t_fire_s"])
+        var.Set(k_Td, par["demand_Nm"])
+        obj = self.mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_engine], stiffness=0.0,
+                                                        damping=0.0))
+        get = var.Get
+
+        def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
+            return -net_torque_Nm(t, deltaL_t, coef, band, tau, get(k_tf), get(k_Td), ops)
+
+        sym = CreateSymbolicUserFunction(self.mbs, uf, "springForceUserFunction", obj)
+        self.mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
+        self.engine.on_change = self._publish_mean
+        self._publish_mean()
+        return obj, sym
+
+    def _publish_mean(self) -> None:
+        """The mean engine's firing time (inf unfired) and demand into the symbolic variables."""
+        par, var_set = self.engine.torque_params(), exu.symbolic.variables.Set
+        k_tf, k_Td = self._mean_keys
+        var_set(k_tf, par["t_fire_s"])
+        var_set(k_Td, par["demand_Nm"])
+
+    def _add_road_load(self, m_ground: int, m_vehicle: int):
+        """The road torque T(w_v) (bodies.vehicle.road_torque_Nm, constants recorded as numbers) as
+        a CoordinateSpringDamper (ground, vehicle) with the symbolic force f = -T(deltaL_t)."""
+        from exudyn.advancedUtilities import CreateSymbolicUserFunction
+        k_v, aero, roll, grade, band = self.road_torque.params()
+        tanh = exu.symbolic.tanh
+        obj = self.mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_vehicle], stiffness=0.0,
+                                                        damping=0.0))
+
+        def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
+            return -vehicle.road_torque_Nm(deltaL_t, k_v, aero, roll, grade, band, tanh)
+
+        sym = CreateSymbolicUserFunction(self.mbs, uf, "springForceUserFunction", obj)
+        self.mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
+        return obj, sym
+
+    def engine_torque(self, t: float) -> float:
+        """The engine torque at time t for the outputs (the mean engine's at the present crank
+        speed; the crank-angle engine's load at the end of the present step)."""
+        if self.engine_mean_implicit:
+            return self.engine.torque_value(t, self.speed("engine"))
+        return self.engine_torque_Nm
+
+    def road_load_torque(self) -> float:
+        """Road torque on the vehicle coordinate at its present speed [N·m]."""
+        return self.road_torque(self.speed("vehicle"))
 
     # --- sensors -----------------------------------------------------------------------------
     def add_sensors(self, full: bool = False) -> dict:
@@ -285,11 +363,12 @@ class ExudynPlant:
                                                   outputVariableType=exu.OutputVariableType.Coordinates_tt))
         for name, ld in self.loads.items():
             s[f"T_{name}"] = mbs.AddSensor(SensorLoad(loadNumber=ld, storeInternal=True))
-        if self.engine_correction is not None:      # T_engine = load + correction (Simulation._collect)
-            from exudyn.itemInterface import SensorObject
-            s["f_engine_correction"] = mbs.AddSensor(SensorObject(
-                objectNumber=self.engine_correction, storeInternal=True,
-                outputVariableType=exu.OutputVariableType.Force))
+        from exudyn.itemInterface import SensorObject
+        # T_engine = load - force of the engine item, T_road likewise (Simulation._collect)
+        for key, obj in (("f_engine_correction", self.engine_correction), ("f_road", self.road_item)):
+            if obj is not None:
+                s[key] = mbs.AddSensor(SensorObject(objectNumber=obj, storeInternal=True,
+                                                    outputVariableType=exu.OutputVariableType.Force))
         return s
 
     # --- runtime access ------------------------------------------------------------------------
@@ -300,7 +379,7 @@ class ExudynPlant:
         """Engine torque for the step [t, t + h] (t its start: the state's time; called from the
         pre-step with the crank speed): :meth:`engine_load_updater`'s function, built once."""
         if self._engine_updater is None:
-            self._engine_updater = self.engine_load_updater()
+            self._engine_updater = self.engine_load_updater() or (lambda t, h, w_e: None)
         self._engine_updater(t, h, w_e)
 
     def engine_load_updater(self):
@@ -309,6 +388,8 @@ class ExudynPlant:
         the same operations in the same order, bit-identical)."""
         mbs, n = self.mbs, self.nodes[INDEX["engine"]]
         engine = self.engine
+        if self.engine_mean_implicit:
+            return None             # nothing per step: the torque is evaluated by the solver
         if self.engine_ripple is None:
             torque_at, var_set, name = engine.torque_at, exu.symbolic.variables.Set, self.engine_const.name
 
@@ -368,14 +449,12 @@ class ExudynPlant:
         to this system (a cycle through C++ that the garbage collector cannot break)."""
         mbs = self.mbs
         mbs.SetPreStepUserFunction(0)
+        if getattr(self.engine, "on_change", None) == self._publish_mean:
+            self.engine.on_change = None
         for ld in self.loads.values():
             mbs.SetLoadParameter(ld, "loadUserFunction", 0)
         self._symbolic = []
         self.SC.Reset()
-
-    def update_road_load(self) -> None:
-        w_v = self.mbs.GetNodeOutput(self._n_vehicle, _VEL)
-        self.mbs.SetLoadParameter(self.loads["road"], "load", self.road_torque(w_v))
 
     def update_brake(self, t: float) -> None:
         """Advance the B1 line pressure; push new capacities to Exudyn only when they change."""

@@ -207,7 +207,7 @@ class Simulation:
         self.ecu_out: dict = {}
 
         self._bind_pre_step()
-        mbs.SetPreStepUserFunction(self._guarded_pre_step)
+        mbs.SetPreStepUserFunction(self._pre_step)
         mbs.Assemble()
         self._chain = SampleChain.build(self)       # the compiled per-sample chain (None: the reference)
         self._bind_ecu_sample()
@@ -364,6 +364,8 @@ class Simulation:
         self._get_node = plant.mbs.GetNodeOutput
         self._n_engine = plant.nodes[INDEX["engine"]]
         self._update_engine_load = plant.engine_load_updater()
+        # the mean engine coupled implicitly has nothing per step (its torque is the solver's)
+        self._pre_step = self._guarded_pre_step if self._update_engine_load is not None else self._pre_step_plain
         self._measured = tuple((name, plant.nodes[INDEX[name]]) for name in MEASURED)
 
     def _bind_ecu_sample(self) -> None:
@@ -375,7 +377,6 @@ class Simulation:
         self._ecu_sample = self._ecu_sample_compiled
         self._get_velocities = plant.mbs.systemData.GetODE2Coordinates_t
         self._brake_force = partial(plant.mbs.GetObjectOutput, plant.b1, exu.OutputVariableType.Force)
-        self._set_road_load = partial(plant.mbs.SetLoadParameter, plant.loads["road"], "load")
         self._var_set = exu.symbolic.variables.Set
         self._lag_names = tuple(mg.prefix + k for mg in (plant.mg1, plant.mg2) for k in ("cmd", "Tk", "tk"))
 
@@ -387,14 +388,13 @@ class Simulation:
         if row >= len(self._log_rows):
             self._grow_log()
         th = chain.tanh_input(v[chain.i_engine]) if chain.need_tanh else 0.0
-        code, road, c1, c2, brake, fire, why, done, a1, a2 = chain.sample(
+        code, _road, c1, c2, brake, fire, why, done, a1, a2 = chain.sample(
             t, v, self._b1_pressure.value, -self._brake_force(), th, chain.S, chain.P, self._log_rows, row)
         if code:                        # a component would raise, or a speed is off: the reference's way
             return self._ecu_sample_fallback(t)
         state = self.state
         state["next"] += self.ts
         self._log_n = row + 1
-        self._set_road_load(road)
         var_set, (n1, n2, n3, n4, n5, n6) = self._var_set, self._lag_names
         var_set(n1, c1)
         var_set(n2, a1)
@@ -404,11 +404,7 @@ class Simulation:
         var_set(n6, t)
         self._b1_pressure.cmd = brake
         if fire and not self.engine.fired:
-            engine = self.engine
-            if hasattr(engine, "diagnostics"):
-                self.engine_info["peak_cylinder_pressure_cranking_MPa"] = \
-                    engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
-            engine.fire(self.sc["engine.ecvt_torque_Nm"])
+            self._fire_engine(t)
         if why:
             name = LIMITED_BY[why]
             self.limited[name] = self.limited.get(name, 0) + 1
@@ -419,6 +415,18 @@ class Simulation:
             state["stop"] = "done"
             return False
         return True
+
+    def _fire_engine(self, t):
+        """Ignition at the ECU sample t (the mean engine's lag starts at t; the crank-angle
+        engine fires from each cylinder's next start of combustion)."""
+        engine = self.engine
+        if hasattr(engine, "diagnostics"):
+            self.engine_info["peak_cylinder_pressure_cranking_MPa"] = \
+                engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
+        if hasattr(engine, "torque_value"):
+            engine.fire(self.sc["engine.ecvt_torque_Nm"], t)
+        else:
+            engine.fire(self.sc["engine.ecvt_torque_Nm"])
 
     def _ecu_sample_fallback(self, t):
         """A sample the compiled chain does not finish: the objects take its state, the reference
@@ -451,7 +459,6 @@ class Simulation:
         """One ECU sample through the Python classes (the reference of the compiled chain)."""
         state, plant, ts, engine = self.state, self.plant, self.ts, self.engine
         state["next"] += ts
-        plant.update_road_load()     # aero + rolling: changes < 0.1 % per ms, refreshed at 1 kHz
         get_node = self._get_node
         w = {name: get_node(n, _VEL) for name, n in self._measured}
         for name, val in w.items():
@@ -475,10 +482,7 @@ class Simulation:
         plant.mg2.command(t, out["t_mg2_cmd"])
         plant.b1_pressure.cmd = out["brake_cmd_Pa"]
         if out["fire"] and not engine.fired:
-            if hasattr(engine, "diagnostics"):
-                self.engine_info["peak_cylinder_pressure_cranking_MPa"] = \
-                    engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
-            engine.fire(self.sc["engine.ecvt_torque_Nm"])
+            self._fire_engine(t)
         if out["limited_by"]:
             self.limited[out["limited_by"]] = self.limited.get(out["limited_by"], 0) + 1
         row = {k: out[k] for k in ECU_KEYS}
@@ -530,6 +534,32 @@ class Simulation:
             self.state["stop"] = f"run failed at t = {t:.4f} s: {type(exc).__name__}: {exc}"
             return False
 
+    def _pre_step_plain(self, mbs_, t):
+        """The pre-step without an engine step (the mean engine coupled implicitly: its torque, as
+        the road load, is a symbolic force the solver evaluates): the ECU sample when due and the
+        brake pressure. As _guarded_pre_step but the engine update and its per-step speed check
+        (the ECU sample checks every measured speed)."""
+        try:
+            state = self.state
+            state["t"] = t
+            if self._jac_restore is not None:
+                self.solver.conv.jacobianUpdateRequested = self._jac_restore
+                self._jac_restore = None
+            if self._chunk_end is not None and t + 1.5 * self.h > self._chunk_end:
+                self._sensor_clock = self.solver.output.lastSensorsWritten     # before the call's last step
+            if t - 0.5 * self.h >= state["next"]:      # t0 + h/2 with t0 = t - h: this ECU sample
+                if not self._ecu_sample(t - self.h):
+                    return False
+            bp = self._b1_pressure
+            if abs(bp.value - bp.cmd) < 1.0:       # settled: HydraulicPressure.advance only keeps the time
+                bp.t = t
+            else:
+                self._update_brake(t)
+            return True
+        except Exception as exc:        # a component model refused its inputs: stop cleanly
+            self.state["stop"] = f"run failed at t = {t:.4f} s: {type(exc).__name__}: {exc}"
+            return False
+
     # --- reading -------------------------------------------------------------------------------
     def outputs(self) -> dict:
         """The present values: time, stage, speeds [rad/s] of every DOF, the vehicle's
@@ -545,7 +575,7 @@ class Simulation:
         out["v_vehicle_m_s"] = out["w_vehicle_rad_s"] * self.p.vehicle["wheel_radius_m"] / self.p.i0
         out["T_mg1_Nm"], out["T_mg2_Nm"] = plant.mg1.value(t), plant.mg2.value(t)
         out["T_mg1_cmd_Nm"], out["T_mg2_cmd_Nm"] = plant.mg1.cmd, plant.mg2.cmd
-        out["T_engine_Nm"] = plant.engine_torque_Nm
+        out["T_engine_Nm"] = plant.engine_torque(t)
         out["T_brake_Nm"] = plant.brake_torque()
         out["b1_pressure_Pa"] = plant.b1_pressure.value
         chg, dis = self.battery.power_limits_W()
@@ -596,6 +626,9 @@ class Simulation:
         corr = series.pop("f_engine_correction", None)
         if corr is not None:            # the implicit part of the engine torque (its item's force is -T)
             series["T_engine"] = series["T_engine"] - corr
+        f_road = series.pop("f_road", None)
+        if f_road is not None:          # the road torque is its item's force, -T (the load is 0)
+            series["T_road"] = series["T_road"] - f_road
         series = {"t": t_s, **series}
         if not all(np.all(np.isfinite(v)) for v in series.values()):
             raise SimulationError("non-finite values in the recorded time series")
