@@ -128,6 +128,47 @@ class StepConstant:
         return sym
 
 
+def add_speed_torque(mbs, m_ground: int, m_node: int, torque):
+    """A torque T(t, w) on a rotor (w its speed) as a CoordinateSpringDamper (ground, rotor) whose
+    symbolic spring force is f = -T(t, deltaL_t) (Exudyn: -f acts on the second marker; deltaL_t
+    = the rotor's speed). ``torque(t, w)`` is recorded once with symbolic arguments (use
+    exudyn.symbolic's functions in it) and then evaluated by the solver in C++ at every Newton
+    iterate: implicit, and no Python per step. Returns (object, symbolic function: keep it)."""
+    from exudyn.advancedUtilities import CreateSymbolicUserFunction
+    obj = mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_node], stiffness=0.0, damping=0.0))
+
+    def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
+        return -torque(t, deltaL_t)
+
+    sym = CreateSymbolicUserFunction(mbs, uf, "springForceUserFunction", obj)
+    mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
+    return obj, sym
+
+
+def mean_engine_torque(engine, prefix: str):
+    """The mean engine's T(t, w) for :func:`add_speed_torque`: bodies.engine_mean.net_torque_Nm with
+    exudyn.symbolic's functions, its firing time and demand the symbolic variables named in the
+    returned keys (set by :func:`publish_mean_engine`). Returns (keys, torque)."""
+    from bodies.engine_mean import net_torque_Nm
+    keys = (prefix + "tf", prefix + "Td")
+    par = engine.torque_params()
+    coef, band, tau = par["coef"], par["band_rad_s"], par["tau_s"]
+    esym = exu.symbolic
+    ops, get = (esym.abs, esym.tanh, esym.exp, esym.max), esym.variables.Get
+    publish_mean_engine(engine, keys)      # the variables must exist when the function is recorded
+
+    def torque(t, w):
+        return net_torque_Nm(t, w, coef, band, tau, get(keys[0]), get(keys[1]), ops)
+    return keys, torque
+
+
+def publish_mean_engine(engine, keys) -> None:
+    """The mean engine's firing time (inf unfired) and demand into the symbolic variables ``keys``."""
+    par, var_set = engine.torque_params(), exu.symbolic.variables.Set
+    var_set(keys[0], par["t_fire_s"])
+    var_set(keys[1], par["demand_Nm"])
+
+
 class HydraulicPressure:
     """Line pressure following its command through a first-order lag (exact per step)."""
 
@@ -273,58 +314,27 @@ class ExudynPlant:
         return obj, sym
 
     def _add_mean_engine(self, m_ground: int, m_engine: int):
-        """The mean engine's torque T(t, w) (bodies.engine_mean.net_torque_Nm) as a
-        CoordinateSpringDamper (ground, crank) with the symbolic force f = -T(t, deltaL_t)
-        (Exudyn: -f acts on the crank; deltaL_t is the crank speed). Firing time and demand are
-        symbolic variables, set by ``_publish_mean`` whenever the engine fires or its demand
-        changes (``MeanEngine.on_change``); the map's constants are recorded as numbers."""
-        from exudyn.advancedUtilities import CreateSymbolicUserFunction
-
-        from bodies.engine_mean import net_torque_Nm
-        self.engine_mean_prefix = pre = f"emean{id(self)}_"
-        k_tf, k_Td = pre + "tf", pre + "Td"
-        self._mean_keys = (k_tf, k_Td)
-        par = self.engine.torque_params()
-        coef, band, tau = par["coef"], par["band_rad_s"], par["tau_s"]
-        esym, var = exu.symbolic, exu.symbolic.variables
-        ops = (esym.abs, esym.tanh, esym.exp, esym.max)
-        var.Set(k_tf, par["t_fire_s"])
-        var.Set(k_Td, par["demand_Nm"])
-        obj = self.mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_engine], stiffness=0.0,
-                                                        damping=0.0))
-        get = var.Get
-
-        def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
-            return -net_torque_Nm(t, deltaL_t, coef, band, tau, get(k_tf), get(k_Td), ops)
-
-        sym = CreateSymbolicUserFunction(self.mbs, uf, "springForceUserFunction", obj)
-        self.mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
+        """The mean engine's torque T(t, w) (bodies.engine_mean.net_torque_Nm) as a speed force
+        item on the crank (:func:`add_speed_torque`). Firing time and demand are symbolic
+        variables, set by ``_publish_mean`` whenever the engine fires or its demand changes
+        (``MeanEngine.on_change``); the map's constants are recorded as numbers."""
+        self._mean_keys, torque = mean_engine_torque(self.engine, f"emean{id(self)}_")
+        obj, sym = add_speed_torque(self.mbs, m_ground, m_engine, torque)
         self.engine.on_change = self._publish_mean
         self._publish_mean()
         return obj, sym
 
     def _publish_mean(self) -> None:
         """The mean engine's firing time (inf unfired) and demand into the symbolic variables."""
-        par, var_set = self.engine.torque_params(), exu.symbolic.variables.Set
-        k_tf, k_Td = self._mean_keys
-        var_set(k_tf, par["t_fire_s"])
-        var_set(k_Td, par["demand_Nm"])
+        publish_mean_engine(self.engine, self._mean_keys)
 
     def _add_road_load(self, m_ground: int, m_vehicle: int):
         """The road torque T(w_v) (bodies.vehicle.road_torque_Nm, constants recorded as numbers) as
-        a CoordinateSpringDamper (ground, vehicle) with the symbolic force f = -T(deltaL_t)."""
-        from exudyn.advancedUtilities import CreateSymbolicUserFunction
+        a speed force item on the vehicle coordinate (:func:`add_speed_torque`)."""
         k_v, aero, roll, grade, band = self.road_torque.params()
         tanh = exu.symbolic.tanh
-        obj = self.mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_vehicle], stiffness=0.0,
-                                                        damping=0.0))
-
-        def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
-            return -vehicle.road_torque_Nm(deltaL_t, k_v, aero, roll, grade, band, tanh)
-
-        sym = CreateSymbolicUserFunction(self.mbs, uf, "springForceUserFunction", obj)
-        self.mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
-        return obj, sym
+        return add_speed_torque(self.mbs, m_ground, m_vehicle,
+                                lambda t, w: vehicle.road_torque_Nm(w, k_v, aero, roll, grade, band, tanh))
 
     def engine_torque(self, t: float) -> float:
         """The engine torque at time t for the outputs (the mean engine's at the present crank

@@ -92,7 +92,9 @@ SCHEMA: dict[str, Field] = {
                                           doc="implicit solvers' Newton tolerance (relative residual)"),
     "solver.engine_coupling": F("implicit", str, choices=("implicit", "explicit"),
                                 doc="crank-angle engine torque: linearised in the crank's motion within the "
-                                    "step (implicit) or its predicted end value held (explicit)"),
+                                    "step (implicit) or its predicted end value held (explicit); mean engine: "
+                                    "its torque evaluated by the solver at every Newton iterate (implicit) or "
+                                    "set per step from the speed at the step's start (explicit)"),
     "solver.engine_substep_deg": F(0.5, float, 0.0, 10.0, unit="deg",
                                    doc="crank-angle engine: gas states advanced in sub-steps of at most this "
                                        "crank angle per solver step (0: one step per solver step)"),

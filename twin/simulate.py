@@ -547,8 +547,9 @@ class Simulation:
                 self._jac_restore = None
             if self._chunk_end is not None and t + 1.5 * self.h > self._chunk_end:
                 self._sensor_clock = self.solver.output.lastSensorsWritten     # before the call's last step
-            if t - 0.5 * self.h >= state["next"]:      # t0 + h/2 with t0 = t - h: this ECU sample
-                if not self._ecu_sample(t - self.h):
+            t0 = t - self.h
+            if t0 + 0.5 * self.h >= state["next"]:      # this ECU sample (half a step of slack)
+                if not self._ecu_sample(t0):
                     return False
             bp = self._b1_pressure
             if abs(bp.value - bp.cmd) < 1.0:       # settled: HydraulicPressure.advance only keeps the time
