@@ -18,19 +18,29 @@ from . import engine_friction as ef
 _MATH_OPS = (abs, math.tanh, math.exp, max)
 
 
-def net_torque_Nm(t_s, omega_rad_s, coef, band_rad_s, tau_s, t_fire_s, demand_Nm, ops=_MATH_OPS):
-    """The mean engine's crank torque at time t and crank speed w: the motoring map
-    -(a0 + a1·|w| + a2·w²)·tanh(w/band), blended to the demand by s = exp(-max(t - t_fire, 0)/tau)
-    after firing (unfired: t_fire = +inf, s = 1, the map exactly).
+def motoring_torque_Nm(omega_rad_s, coef, band_rad_s, ops=_MATH_OPS):
+    """The unfired engine's map -(a0 + a1·|w| + a2·w²)·tanh(w/band) (friction + pumping).
 
     ``ops`` = (abs, tanh, exp, max): Python's for floats, ``exudyn.symbolic``'s to record the same
     expression as a C++ user function (twin.plant), evaluated at every Newton iterate."""
-    f_abs, f_tanh, f_exp, f_max = ops
+    f_abs, f_tanh = ops[0], ops[1]
     a0, a1, a2 = coef
     w = omega_rad_s
-    t_mot = -(a0 + a1 * f_abs(w) + a2 * w * w) * f_tanh(w / band_rad_s)
-    s = f_exp(-f_max(t_s - t_fire_s, 0.0) / tau_s)
-    return t_mot * s + demand_Nm * (1.0 - s)
+    return -(a0 + a1 * f_abs(w) + a2 * w * w) * f_tanh(w / band_rad_s)
+
+
+def fired_torque_Nm(t_s, omega_rad_s, coef, band_rad_s, tau_s, t_fire_s, demand_Nm, ops=_MATH_OPS):
+    """After firing at t_fire: the map blended to the demand, T = T_d + (T_map - T_d)·s with
+    s = exp(-max(t - t_fire, 0)/tau) (one exp: the symbolic expression has no common terms)."""
+    s = ops[2](-ops[3](t_s - t_fire_s, 0.0) / tau_s)
+    return demand_Nm + (motoring_torque_Nm(omega_rad_s, coef, band_rad_s, ops) - demand_Nm) * s
+
+
+def net_torque_Nm(t_s, omega_rad_s, coef, band_rad_s, tau_s, fired, t_fire_s, demand_Nm, ops=_MATH_OPS):
+    """The mean engine's crank torque at time t and crank speed w (fired or not)."""
+    if fired:
+        return fired_torque_Nm(t_s, omega_rad_s, coef, band_rad_s, tau_s, t_fire_s, demand_Nm, ops)
+    return motoring_torque_Nm(omega_rad_s, coef, band_rad_s, ops)
 
 
 class MeanEngine:
@@ -60,9 +70,9 @@ class MeanEngine:
             self.on_change()
 
     def torque_params(self) -> dict:
-        """The arguments of :func:`net_torque_Nm` but time and speed (t_fire = inf unfired)."""
+        """The arguments of :func:`net_torque_Nm` but time and speed."""
         return {"coef": tuple(float(c) for c in self._coef), "band_rad_s": float(self._band),
-                "tau_s": float(self.tau_s), "t_fire_s": self._t_fire if self.fired else math.inf,
+                "tau_s": float(self.tau_s), "fired": self.fired, "t_fire_s": self._t_fire,
                 "demand_Nm": self.demand_Nm}
 
     def mean_motoring_torque_Nm(self, omega_rad_s):
@@ -98,8 +108,8 @@ class MeanEngine:
 
     def torque_value(self, t_s: float, omega_rad_s: float) -> float:
         """:meth:`torque_at` without moving the engine's clock."""
-        return net_torque_Nm(t_s, omega_rad_s, self._coef, self._band, self.tau_s,
-                             self._t_fire if self.fired else math.inf, self.demand_Nm)
+        return net_torque_Nm(t_s, omega_rad_s, self._coef, self._band, self.tau_s, self.fired,
+                             self._t_fire, self.demand_Nm)
 
     def torque_at(self, t_s: float, omega_rad_s: float) -> float:
         """Net crank torque at time t: motoring map, blended to the demand by the lag after firing."""

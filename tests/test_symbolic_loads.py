@@ -1,5 +1,6 @@
-"""The mean engine's torque and the road load as symbolic (C++) speed forces (twin.plant.add_speed_torque):
-the recorded expressions equal the Python models, the sign is the torque on the rotor, and the
+"""The mean engine's torque as a symbolic (C++) speed force (twin.plant.add_speed_torque, MeanEngineTorque):
+the recorded expressions equal the Python model (and the road load's formula, which could be
+wired the same way), the sign is the torque on the rotor, and the
 implicit torque (evaluated at the Newton iterate) is closer to the exact solution than the torque
 held over the step from its start."""
 import math
@@ -10,9 +11,9 @@ import pytest
 from exudyn.itemInterface import MarkerNodeCoordinate, Node1D, NodePointGround, ObjectRotationalMass1D
 
 from bodies import datafile, vehicle
-from bodies.engine_mean import MeanEngine, net_torque_Nm
+from bodies.engine_mean import MeanEngine, fired_torque_Nm
 from twin import api
-from twin.plant import StepConstant, add_speed_torque, mean_engine_torque, publish_mean_engine
+from twin.plant import MeanEngineTorque, StepConstant, add_speed_torque
 from twin.simulate import Simulation
 
 ENG = datafile.load("engine")
@@ -31,14 +32,12 @@ def _rig(w0=0.0, J=J_CRANK):
 
 
 def _mean_item(engine, mbs, mg, m):
-    keys, torque = mean_engine_torque(engine, f"test{id(engine)}_")
-    obj, sym = add_speed_torque(mbs, mg, m, torque)
-    engine.on_change = lambda: publish_mean_engine(engine, keys)
-    return obj, sym
+    return MeanEngineTorque(mbs, mg, m, engine, f"test{id(engine)}_")
 
 
-def _evaluate(sym, mbs, t, w):
+def _evaluate(item, mbs, t, w):
     """The item's torque on the rotor at (t, w): -f (Exudyn applies -f on the second marker)."""
+    sym = item.sym if isinstance(item, MeanEngineTorque) else item
     return -sym.Evaluate(mbs, t, 0, 0.0, w, 0.0, 0.0, 0.0)
 
 
@@ -49,7 +48,7 @@ SPEEDS = [-300.0, -20.0, -1.0, 0.0, 1e-3, 0.7, 5.0, 60.0, 150.0, 420.0]
 def test_symbolic_mean_torque_is_torque_at(coolant, manifold):
     e = MeanEngine(ENG, coolant_temp_C=coolant, manifold_pressure_kPa=manifold)
     sc, mbs, *_, mg, m = _rig()
-    _, sym = _mean_item(e, mbs, mg, m)
+    sym = _mean_item(e, mbs, mg, m)
     ref = MeanEngine(ENG, coolant_temp_C=coolant, manifold_pressure_kPa=manifold)
     for t in (0.0, 0.1, 0.35):                   # unfired: the motoring map
         for w in SPEEDS:
@@ -64,14 +63,16 @@ def test_symbolic_mean_torque_is_torque_at(coolant, manifold):
     e.set_demand(-15.0)
     ref.set_demand(-15.0)
     assert _evaluate(sym, mbs, 0.27, 90.0) == pytest.approx(ref.torque_at(0.27, 90.0), rel=1e-14)
-    assert e.torque_params()["t_fire_s"] == 0.2
-    e.reset()                                    # unfired again: t_fire = inf in the expression
-    assert math.isinf(e.torque_params()["t_fire_s"])
+    assert e.torque_params()["t_fire_s"] == 0.2 and sym.fired
+    e.reset()                                    # unfired again: the map's expression again
+    assert not sym.fired
     assert _evaluate(sym, mbs, 0.3, 90.0) == pytest.approx(e._motoring(90.0), rel=1e-14)
     sc.Reset()
 
 
-def test_net_torque_formula_is_torque_at_bit_for_bit():
+def test_torque_value_is_torque_at():
+    """torque_value (the expressions recorded for the solver) = torque_at (the per-step reference):
+    the unfired map bit for bit, the fired blend to round-off (one exp instead of two)."""
     e = MeanEngine(ENG, coolant_temp_C=25.0, manifold_pressure_kPa=101.0)
     for w in SPEEDS:
         assert e.torque_value(0.4, w) == e.torque_at(0.4, w)
@@ -79,8 +80,8 @@ def test_net_torque_formula_is_torque_at_bit_for_bit():
     e.fire(40.0)
     for t in (0.2, 0.3, 0.31, 0.5):
         for w in SPEEDS:
-            assert e.torque_value(t, w) == e.torque_at(t, w)
-            assert net_torque_Nm(t, w, e._coef, e._band, e.tau_s, 0.3, 40.0) == e.torque_at(t, w)
+            assert e.torque_value(t, w) == pytest.approx(e.torque_at(t, w), rel=1e-14, abs=1e-12)
+            assert fired_torque_Nm(t, w, e._coef, e._band, e.tau_s, 0.3, 40.0) == e.torque_value(t, w)
 
 
 def test_symbolic_road_load_is_road_load():
@@ -128,7 +129,7 @@ def _exact(engine, w0, t_end, n=20000):
 def _crank_run(engine, w0, h, t_end, implicit):
     sc, mbs, n, mg, m = _rig(w0)
     if implicit:
-        _, sym = _mean_item(engine, mbs, mg, m)
+        sym = _mean_item(engine, mbs, mg, m)
         _solve(mbs, h, t_end)
     else:                   # the previous coupling: torque at the step's end from the speed at its start
         from exudyn.itemInterface import LoadCoordinate
@@ -174,7 +175,7 @@ def test_implicit_torque_is_closer_to_the_exact_solution(h):
 
 def test_twin_mean_engine_torque_output_is_the_items_force():
     """In the twin the recorded T_engine (= -force of the engine item) is the mean engine's torque
-    at the recorded time and crank speed; outputs() gives the same; the road torque likewise."""
+    at the recorded time and crank speed; outputs() gives the same."""
     sc = api.load_scenario("scenarios/baseline.toml", {"engine.model": "mean", "simulation.end_time_s": 0.9,
                                                        "simulation.after_ignition_s": 0.05})
     sim = Simulation(sc)
@@ -188,6 +189,4 @@ def test_twin_mean_engine_torque_output_is_the_items_force():
     s = raw.series
     ref = np.array([e.torque_value(t, w) for t, w in zip(s["t"], s["w_engine"])])
     np.testing.assert_allclose(s["T_engine"], ref, rtol=1e-12, atol=1e-9)
-    road = plant.road_torque
-    np.testing.assert_allclose(s["T_road"], [road(w) for w in s["w_vehicle"]], rtol=1e-12, atol=1e-9)
-    assert np.all(s["T_road"] < 0)
+    assert np.all(s["T_road"] < 0)          # the road load (held between ECU samples) brakes

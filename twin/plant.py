@@ -5,8 +5,8 @@ ObjectRotationalMass1D; the 12 linear meshes are one fused ObjectGenericODE2
 (constant k·g·gᵀ and c·g·gᵀ matrices, evaluated in C++); shafts are
 CoordinateSpringDampers; the TDS and the brakes are CoordinateSpringDamperExt
 items (bristle friction, limit stops); engine, motor and road torques are
-LoadCoordinate items with load user functions; the mean engine's torque and the road load are
-symbolic spring-damper forces to ground (functions of the speed, evaluated in C++).
+LoadCoordinate items with load user functions; the mean engine's torque is a symbolic
+spring-damper force to ground (a function of time and crank speed, evaluated in C++).
 """
 from __future__ import annotations
 
@@ -131,42 +131,81 @@ class StepConstant:
 def add_speed_torque(mbs, m_ground: int, m_node: int, torque):
     """A torque T(t, w) on a rotor (w its speed) as a CoordinateSpringDamper (ground, rotor) whose
     symbolic spring force is f = -T(t, deltaL_t) (Exudyn: -f acts on the second marker; deltaL_t
-    = the rotor's speed). ``torque(t, w)`` is recorded once with symbolic arguments (use
-    exudyn.symbolic's functions in it) and then evaluated by the solver in C++ at every Newton
-    iterate: implicit, and no Python per step. Returns (object, symbolic function: keep it)."""
-    from exudyn.advancedUtilities import CreateSymbolicUserFunction
+    = the rotor's speed): :func:`set_speed_torque`. Returns (object, symbolic function: keep it)."""
     obj = mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_node], stiffness=0.0, damping=0.0))
+    return obj, set_speed_torque(mbs, obj, torque)
+
+
+def set_speed_torque(mbs, obj: int, torque):
+    """Install T(t, w) on the item of :func:`add_speed_torque`: ``torque(t, w)`` is recorded once
+    with symbolic arguments (use exudyn.symbolic's functions in it), then the solver evaluates it
+    in C++ at every Newton iterate (implicit, no Python per step). Returns the symbolic function."""
+    from exudyn.advancedUtilities import CreateSymbolicUserFunction
 
     def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
         return -torque(t, deltaL_t)
 
     sym = CreateSymbolicUserFunction(mbs, uf, "springForceUserFunction", obj)
     mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
-    return obj, sym
+    return sym
 
 
 def mean_engine_torque(engine, prefix: str):
-    """The mean engine's T(t, w) for :func:`add_speed_torque`: bodies.engine_mean.net_torque_Nm with
-    exudyn.symbolic's functions, its firing time and demand the symbolic variables named in the
-    returned keys (set by :func:`publish_mean_engine`). Returns (keys, torque)."""
-    from bodies.engine_mean import net_torque_Nm
+    """The mean engine's T(t, w) for :func:`add_speed_torque`, for its present fired state:
+    bodies.engine_mean's map (unfired) or fired torque with exudyn.symbolic's functions, its
+    firing time and demand the symbolic variables named in the returned keys (set by
+    :func:`publish_mean_engine`). Returns (keys, torque)."""
+    from bodies.engine_mean import fired_torque_Nm, motoring_torque_Nm
     keys = (prefix + "tf", prefix + "Td")
     par = engine.torque_params()
     coef, band, tau = par["coef"], par["band_rad_s"], par["tau_s"]
     esym = exu.symbolic
     ops, get = (esym.abs, esym.tanh, esym.exp, esym.max), esym.variables.Get
     publish_mean_engine(engine, keys)      # the variables must exist when the function is recorded
-
-    def torque(t, w):
-        return net_torque_Nm(t, w, coef, band, tau, get(keys[0]), get(keys[1]), ops)
+    if par["fired"]:
+        def torque(t, w):
+            return fired_torque_Nm(t, w, coef, band, tau, get(keys[0]), get(keys[1]), ops)
+    else:
+        def torque(t, w):
+            return motoring_torque_Nm(w, coef, band, ops)
     return keys, torque
 
 
 def publish_mean_engine(engine, keys) -> None:
-    """The mean engine's firing time (inf unfired) and demand into the symbolic variables ``keys``."""
+    """The mean engine's firing time and demand into the symbolic variables ``keys``."""
     par, var_set = engine.torque_params(), exu.symbolic.variables.Set
     var_set(keys[0], par["t_fire_s"])
     var_set(keys[1], par["demand_Nm"])
+
+
+class MeanEngineTorque:
+    """The mean engine's torque T(t, w) on the crank as a speed force item (:func:`add_speed_torque`).
+    Until firing its expression is the motoring map alone; when the engine's fired state changes
+    (``MeanEngine.on_change``) the fired expression (map blended to the demand) is recorded in its
+    place; firing time and demand are symbolic variables, set only when they change."""
+
+    def __init__(self, mbs, m_ground: int, m_node: int, engine, prefix: str):
+        self.mbs, self.engine, self.prefix = mbs, engine, prefix
+        self.keys, torque = mean_engine_torque(engine, prefix)
+        self.fired = engine.fired
+        self.obj, self.sym = add_speed_torque(mbs, m_ground, m_node, torque)
+        self._old = []                  # replaced functions: kept alive with the system
+        engine.on_change = self.publish
+
+    def publish(self) -> None:
+        engine = self.engine
+        if engine.fired != self.fired:
+            self.fired = engine.fired
+            self.keys, torque = mean_engine_torque(engine, self.prefix)
+            self._old.append(self.sym)
+            self.sym = set_speed_torque(self.mbs, self.obj, torque)
+        else:
+            publish_mean_engine(engine, self.keys)
+
+    def detach(self) -> None:
+        if self.engine.on_change == self.publish:
+            self.engine.on_change = None
+        self._old = []
 
 
 class HydraulicPressure:
@@ -268,7 +307,8 @@ class ExudynPlant:
             "mg1": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["mg1"]], load=0.0)),
             "mg2": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["mg2"]], load=0.0)),
             "engine": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["engine"]], load=0.0)),
-            # road load: zero; the road torque is the symbolic spring-damper ``road_item`` below
+            # road load: slow (varies < 0.1 %/ms): its value at each ECU sample, held (a symbolic
+            # load of one variable; cheaper than a force item the solver evaluates every iterate)
             "road": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["vehicle"]], load=0.0)),
         }
         self._symbolic = [self.mg1.attach(mbs, self.loads["mg1"]), self.mg2.attach(mbs, self.loads["mg2"])]
@@ -284,12 +324,8 @@ class ExudynPlant:
         if self.engine_implicit:
             self.engine_correction, sym = self._add_engine_correction(m_ground, M[INDEX["engine"]])
             self._symbolic.append(sym)
-        # Road load (aero + rolling + grade) of the vehicle speed, a symbolic spring-damper force
-        # to ground evaluated at every Newton iterate (bodies.vehicle.road_torque_Nm; no Python).
-        self.road_item = None
-        if self.road_torque.active:
-            self.road_item, sym = self._add_road_load(m_ground, M[INDEX["vehicle"]])
-            self._symbolic.append(sym)
+        self.road_const = StepConstant(self.road_torque(float(v0[INDEX["vehicle"]])))
+        self._symbolic.append(self.road_const.attach(mbs, self.loads["road"]))
         self._n_vehicle = self.nodes[INDEX["vehicle"]]
         self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
 
@@ -314,27 +350,9 @@ class ExudynPlant:
         return obj, sym
 
     def _add_mean_engine(self, m_ground: int, m_engine: int):
-        """The mean engine's torque T(t, w) (bodies.engine_mean.net_torque_Nm) as a speed force
-        item on the crank (:func:`add_speed_torque`). Firing time and demand are symbolic
-        variables, set by ``_publish_mean`` whenever the engine fires or its demand changes
-        (``MeanEngine.on_change``); the map's constants are recorded as numbers."""
-        self._mean_keys, torque = mean_engine_torque(self.engine, f"emean{id(self)}_")
-        obj, sym = add_speed_torque(self.mbs, m_ground, m_engine, torque)
-        self.engine.on_change = self._publish_mean
-        self._publish_mean()
-        return obj, sym
-
-    def _publish_mean(self) -> None:
-        """The mean engine's firing time (inf unfired) and demand into the symbolic variables."""
-        publish_mean_engine(self.engine, self._mean_keys)
-
-    def _add_road_load(self, m_ground: int, m_vehicle: int):
-        """The road torque T(w_v) (bodies.vehicle.road_torque_Nm, constants recorded as numbers) as
-        a speed force item on the vehicle coordinate (:func:`add_speed_torque`)."""
-        k_v, aero, roll, grade, band = self.road_torque.params()
-        tanh = exu.symbolic.tanh
-        return add_speed_torque(self.mbs, m_ground, m_vehicle,
-                                lambda t, w: vehicle.road_torque_Nm(w, k_v, aero, roll, grade, band, tanh))
+        """The mean engine's torque as a speed force item on the crank (:class:`MeanEngineTorque`)."""
+        self.mean_torque = MeanEngineTorque(self.mbs, m_ground, m_engine, self.engine, f"emean{id(self)}_")
+        return self.mean_torque.obj, self.mean_torque.sym
 
     def engine_torque(self, t: float) -> float:
         """The engine torque at time t for the outputs (the mean engine's at the present crank
@@ -343,9 +361,10 @@ class ExudynPlant:
             return self.engine.torque_value(t, self.speed("engine"))
         return self.engine_torque_Nm
 
-    def road_load_torque(self) -> float:
-        """Road torque on the vehicle coordinate at its present speed [N·m]."""
-        return self.road_torque(self.speed("vehicle"))
+    def update_road_load(self) -> None:
+        """The road load at the present vehicle speed, held until the next call (ECU samples)."""
+        w_v = self.mbs.GetNodeOutput(self._n_vehicle, _VEL)
+        exu.symbolic.variables.Set(self.road_const.name, self.road_torque(w_v))
 
     # --- sensors -----------------------------------------------------------------------------
     def add_sensors(self, full: bool = False) -> dict:
@@ -373,12 +392,11 @@ class ExudynPlant:
                                                   outputVariableType=exu.OutputVariableType.Coordinates_tt))
         for name, ld in self.loads.items():
             s[f"T_{name}"] = mbs.AddSensor(SensorLoad(loadNumber=ld, storeInternal=True))
-        from exudyn.itemInterface import SensorObject
-        # T_engine = load - force of the engine item, T_road likewise (Simulation._collect)
-        for key, obj in (("f_engine_correction", self.engine_correction), ("f_road", self.road_item)):
-            if obj is not None:
-                s[key] = mbs.AddSensor(SensorObject(objectNumber=obj, storeInternal=True,
-                                                    outputVariableType=exu.OutputVariableType.Force))
+        if self.engine_correction is not None:      # T_engine = load - item force (Simulation._collect)
+            from exudyn.itemInterface import SensorObject
+            s["f_engine_correction"] = mbs.AddSensor(SensorObject(
+                objectNumber=self.engine_correction, storeInternal=True,
+                outputVariableType=exu.OutputVariableType.Force))
         return s
 
     # --- runtime access ------------------------------------------------------------------------
@@ -459,8 +477,8 @@ class ExudynPlant:
         to this system (a cycle through C++ that the garbage collector cannot break)."""
         mbs = self.mbs
         mbs.SetPreStepUserFunction(0)
-        if getattr(self.engine, "on_change", None) == self._publish_mean:
-            self.engine.on_change = None
+        if getattr(self, "mean_torque", None) is not None:
+            self.mean_torque.detach()
         for ld in self.loads.values():
             mbs.SetLoadParameter(ld, "loadUserFunction", 0)
         self._symbolic = []

@@ -378,6 +378,7 @@ class Simulation:
         self._get_velocities = plant.mbs.systemData.GetODE2Coordinates_t
         self._brake_force = partial(plant.mbs.GetObjectOutput, plant.b1, exu.OutputVariableType.Force)
         self._var_set = exu.symbolic.variables.Set
+        self._road_name = plant.road_const.name
         self._lag_names = tuple(mg.prefix + k for mg in (plant.mg1, plant.mg2) for k in ("cmd", "Tk", "tk"))
 
     def _ecu_sample_compiled(self, t):
@@ -388,7 +389,7 @@ class Simulation:
         if row >= len(self._log_rows):
             self._grow_log()
         th = chain.tanh_input(v[chain.i_engine]) if chain.need_tanh else 0.0
-        code, _road, c1, c2, brake, fire, why, done, a1, a2 = chain.sample(
+        code, road, c1, c2, brake, fire, why, done, a1, a2 = chain.sample(
             t, v, self._b1_pressure.value, -self._brake_force(), th, chain.S, chain.P, self._log_rows, row)
         if code:                        # a component would raise, or a speed is off: the reference's way
             return self._ecu_sample_fallback(t)
@@ -396,6 +397,7 @@ class Simulation:
         state["next"] += self.ts
         self._log_n = row + 1
         var_set, (n1, n2, n3, n4, n5, n6) = self._var_set, self._lag_names
+        var_set(self._road_name, road)      # aero + rolling: changes < 0.1 % per ms, refreshed at 1 kHz
         var_set(n1, c1)
         var_set(n2, a1)
         var_set(n3, t)
@@ -459,6 +461,7 @@ class Simulation:
         """One ECU sample through the Python classes (the reference of the compiled chain)."""
         state, plant, ts, engine = self.state, self.plant, self.ts, self.engine
         state["next"] += ts
+        plant.update_road_load()     # aero + rolling: changes < 0.1 % per ms, refreshed at 1 kHz
         get_node = self._get_node
         w = {name: get_node(n, _VEL) for name, n in self._measured}
         for name, val in w.items():
@@ -627,9 +630,6 @@ class Simulation:
         corr = series.pop("f_engine_correction", None)
         if corr is not None:            # the implicit part of the engine torque (its item's force is -T)
             series["T_engine"] = series["T_engine"] - corr
-        f_road = series.pop("f_road", None)
-        if f_road is not None:          # the road torque is its item's force, -T (the load is 0)
-            series["T_road"] = series["T_road"] - f_road
         series = {"t": t_s, **series}
         if not all(np.all(np.isfinite(v)) for v in series.values()):
             raise SimulationError("non-finite values in the recorded time series")
