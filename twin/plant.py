@@ -5,7 +5,8 @@ ObjectRotationalMass1D; the 12 linear meshes are one fused ObjectGenericODE2
 (constant k·g·gᵀ and c·g·gᵀ matrices, evaluated in C++); shafts are
 CoordinateSpringDampers; the TDS and the brakes are CoordinateSpringDamperExt
 items (bristle friction, limit stops); engine, motor and road torques are
-LoadCoordinate items with load user functions.
+LoadCoordinate items with load user functions; the mean engine's torque is a symbolic
+spring-damper force to ground (a function of time and crank speed, evaluated in C++).
 """
 from __future__ import annotations
 
@@ -127,6 +128,86 @@ class StepConstant:
         return sym
 
 
+def add_speed_torque(mbs, m_ground: int, m_node: int, torque):
+    """A torque T(t, w) on a rotor (w its speed) as a CoordinateSpringDamper (ground, rotor) whose
+    symbolic spring force is f = -T(t, deltaL_t) (Exudyn: -f acts on the second marker; deltaL_t
+    = the rotor's speed): :func:`set_speed_torque`. Returns (object, symbolic function: keep it)."""
+    obj = mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_node], stiffness=0.0, damping=0.0))
+    return obj, set_speed_torque(mbs, obj, torque)
+
+
+def set_speed_torque(mbs, obj: int, torque):
+    """Install T(t, w) on the item of :func:`add_speed_torque`: ``torque(t, w)`` is recorded once
+    with symbolic arguments (use exudyn.symbolic's functions in it), then the solver evaluates it
+    in C++ at every Newton iterate (implicit, no Python per step). Returns the symbolic function."""
+    from exudyn.advancedUtilities import CreateSymbolicUserFunction
+
+    def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
+        return -torque(t, deltaL_t)
+
+    sym = CreateSymbolicUserFunction(mbs, uf, "springForceUserFunction", obj)
+    mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
+    return sym
+
+
+def mean_engine_torque(engine, prefix: str):
+    """The mean engine's T(t, w) for :func:`add_speed_torque`, for its present fired state:
+    bodies.engine_mean's map (unfired) or fired torque with exudyn.symbolic's functions, its
+    firing time and demand the symbolic variables named in the returned keys (set by
+    :func:`publish_mean_engine`). Returns (keys, torque)."""
+    from bodies.engine_mean import fired_torque_Nm, motoring_torque_Nm
+    keys = (prefix + "tf", prefix + "Td")
+    par = engine.torque_params()
+    coef, band, tau = par["coef"], par["band_rad_s"], par["tau_s"]
+    esym = exu.symbolic
+    ops, get = (esym.abs, esym.tanh, esym.exp, esym.max), esym.variables.Get
+    publish_mean_engine(engine, keys)      # the variables must exist when the function is recorded
+    if par["fired"]:
+        def torque(t, w):
+            return fired_torque_Nm(t, w, coef, band, tau, get(keys[0]), get(keys[1]), ops)
+    else:
+        def torque(t, w):
+            return motoring_torque_Nm(w, coef, band, ops)
+    return keys, torque
+
+
+def publish_mean_engine(engine, keys) -> None:
+    """The mean engine's firing time and demand into the symbolic variables ``keys``."""
+    par, var_set = engine.torque_params(), exu.symbolic.variables.Set
+    var_set(keys[0], par["t_fire_s"])
+    var_set(keys[1], par["demand_Nm"])
+
+
+class MeanEngineTorque:
+    """The mean engine's torque T(t, w) on the crank as a speed force item (:func:`add_speed_torque`).
+    Until firing its expression is the motoring map alone; when the engine's fired state changes
+    (``MeanEngine.on_change``) the fired expression (map blended to the demand) is recorded in its
+    place; firing time and demand are symbolic variables, set only when they change."""
+
+    def __init__(self, mbs, m_ground: int, m_node: int, engine, prefix: str):
+        self.mbs, self.engine, self.prefix = mbs, engine, prefix
+        self.keys, torque = mean_engine_torque(engine, prefix)
+        self.fired = engine.fired
+        self.obj, self.sym = add_speed_torque(mbs, m_ground, m_node, torque)
+        self._old = []                  # replaced functions: kept alive with the system
+        engine.on_change = self.publish
+
+    def publish(self) -> None:
+        engine = self.engine
+        if engine.fired != self.fired:
+            self.fired = engine.fired
+            self.keys, torque = mean_engine_torque(engine, self.prefix)
+            self._old.append(self.sym)
+            self.sym = set_speed_torque(self.mbs, self.obj, torque)
+        else:
+            publish_mean_engine(engine, self.keys)
+
+    def detach(self) -> None:
+        if self.engine.on_change == self.publish:
+            self.engine.on_change = None
+        self._old = []
+
+
 class HydraulicPressure:
     """Line pressure following its command through a first-order lag (exact per step)."""
 
@@ -201,8 +282,11 @@ class ExudynPlant:
         # ripple torque enters as a symbolic load function, linear in time across the step
         # between the torque at the step's start and the predicted torque at its end
         # (``update_engine_load``; generalized-alpha evaluates loads at the step's end, so the
-        # end value is what acts). The mean-value engine has no ripple: its torque at the
-        # step's end (from the speed at its start) is set as the load value.
+        # end value is what acts). The mean-value engine has no ripple: its torque is an analytic
+        # function of time and crank speed (bodies.engine_mean.net_torque_Nm), by default recorded
+        # as a symbolic spring-damper force to ground that the solver evaluates at every Newton
+        # iterate ("implicit": no per-step Python; its parameters change only at firing); with
+        # "explicit" its value at the step's end from the speed at its start is set per step.
         self.engine_ripple = None if hasattr(engine, "torque_at") else LinearInStep(initial_Nm=0.0)
         self._engine_t_end = None
         self._engine_updater = None
@@ -216,26 +300,32 @@ class ExudynPlant:
         # Newton iteration then sees the gas spring near TDC instead of its value extrapolated
         # over the step. T1 stays the load (LinearInStep); the item adds the correction only.
         self.engine_implicit = self.engine_ripple is not None and engine_coupling == "implicit"
+        self.engine_mean_implicit = self.engine_ripple is None and engine_coupling == "implicit"
         self.engine_substep_deg = float(engine_substep_deg)
 
         self.loads = {
             "mg1": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["mg1"]], load=0.0)),
             "mg2": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["mg2"]], load=0.0)),
             "engine": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["engine"]], load=0.0)),
-            # road load: slow (varies < 0.1 %/ms), refreshed from the pre-step every ECU sample
-            "road": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["vehicle"]],
-                                               load=self.road_torque(float(v0[INDEX["vehicle"]])))),
+            # road load: slow (varies < 0.1 %/ms): its value at each ECU sample, held (a symbolic
+            # load of one variable; cheaper than a force item the solver evaluates every iterate)
+            "road": mbs.AddLoad(LoadCoordinate(markerNumber=M[INDEX["vehicle"]], load=0.0)),
         }
         self._symbolic = [self.mg1.attach(mbs, self.loads["mg1"]), self.mg2.attach(mbs, self.loads["mg2"])]
+        self.engine_correction = None
         if self.engine_ripple is not None:
             self._symbolic.append(self.engine_ripple.attach(mbs, self.loads["engine"]))
+        elif self.engine_mean_implicit:         # the load stays 0: the torque is the item's force
+            self.engine_correction, sym = self._add_mean_engine(m_ground, M[INDEX["engine"]])
+            self._symbolic.append(sym)
         else:
             self.engine_const = StepConstant(0.0)
             self._symbolic.append(self.engine_const.attach(mbs, self.loads["engine"]))
-        self.engine_correction = None
         if self.engine_implicit:
             self.engine_correction, sym = self._add_engine_correction(m_ground, M[INDEX["engine"]])
             self._symbolic.append(sym)
+        self.road_const = StepConstant(self.road_torque(float(v0[INDEX["vehicle"]])))
+        self._symbolic.append(self.road_const.attach(mbs, self.loads["road"]))
         self._n_vehicle = self.nodes[INDEX["vehicle"]]
         self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
 
@@ -258,6 +348,23 @@ class ExudynPlant:
         sym = CreateSymbolicUserFunction(self.mbs, uf, "springForceUserFunction", obj)
         self.mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
         return obj, sym
+
+    def _add_mean_engine(self, m_ground: int, m_engine: int):
+        """The mean engine's torque as a speed force item on the crank (:class:`MeanEngineTorque`)."""
+        self.mean_torque = MeanEngineTorque(self.mbs, m_ground, m_engine, self.engine, f"emean{id(self)}_")
+        return self.mean_torque.obj, self.mean_torque.sym
+
+    def engine_torque(self, t: float) -> float:
+        """The engine torque at time t for the outputs (the mean engine's at the present crank
+        speed; the crank-angle engine's load at the end of the present step)."""
+        if self.engine_mean_implicit:
+            return self.engine.torque_value(t, self.speed("engine"))
+        return self.engine_torque_Nm
+
+    def update_road_load(self) -> None:
+        """The road load at the present vehicle speed, held until the next call (ECU samples)."""
+        w_v = self.mbs.GetNodeOutput(self._n_vehicle, _VEL)
+        exu.symbolic.variables.Set(self.road_const.name, self.road_torque(w_v))
 
     # --- sensors -----------------------------------------------------------------------------
     def add_sensors(self, full: bool = False) -> dict:
@@ -285,7 +392,7 @@ class ExudynPlant:
                                                   outputVariableType=exu.OutputVariableType.Coordinates_tt))
         for name, ld in self.loads.items():
             s[f"T_{name}"] = mbs.AddSensor(SensorLoad(loadNumber=ld, storeInternal=True))
-        if self.engine_correction is not None:      # T_engine = load + correction (Simulation._collect)
+        if self.engine_correction is not None:      # T_engine = load - item force (Simulation._collect)
             from exudyn.itemInterface import SensorObject
             s["f_engine_correction"] = mbs.AddSensor(SensorObject(
                 objectNumber=self.engine_correction, storeInternal=True,
@@ -300,7 +407,7 @@ class ExudynPlant:
         """Engine torque for the step [t, t + h] (t its start: the state's time; called from the
         pre-step with the crank speed): :meth:`engine_load_updater`'s function, built once."""
         if self._engine_updater is None:
-            self._engine_updater = self.engine_load_updater()
+            self._engine_updater = self.engine_load_updater() or (lambda t, h, w_e: None)
         self._engine_updater(t, h, w_e)
 
     def engine_load_updater(self):
@@ -309,6 +416,8 @@ class ExudynPlant:
         the same operations in the same order, bit-identical)."""
         mbs, n = self.mbs, self.nodes[INDEX["engine"]]
         engine = self.engine
+        if self.engine_mean_implicit:
+            return None             # nothing per step: the torque is evaluated by the solver
         if self.engine_ripple is None:
             torque_at, var_set, name = engine.torque_at, exu.symbolic.variables.Set, self.engine_const.name
 
@@ -368,14 +477,12 @@ class ExudynPlant:
         to this system (a cycle through C++ that the garbage collector cannot break)."""
         mbs = self.mbs
         mbs.SetPreStepUserFunction(0)
+        if getattr(self, "mean_torque", None) is not None:
+            self.mean_torque.detach()
         for ld in self.loads.values():
             mbs.SetLoadParameter(ld, "loadUserFunction", 0)
         self._symbolic = []
         self.SC.Reset()
-
-    def update_road_load(self) -> None:
-        w_v = self.mbs.GetNodeOutput(self._n_vehicle, _VEL)
-        self.mbs.SetLoadParameter(self.loads["road"], "load", self.road_torque(w_v))
 
     def update_brake(self, t: float) -> None:
         """Advance the B1 line pressure; push new capacities to Exudyn only when they change."""
