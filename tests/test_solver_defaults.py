@@ -9,7 +9,6 @@ from twin.workflows.tune.measures import compare
 from twin.workflows.tune.session import run_once
 
 BASE = "scenarios/baseline.toml"
-TIGHT = {"solver.newton_relative_tolerance": 1e-8, "solver.newton_jacobian_every_step": True}
 
 
 def test_default_step_follows_the_engine_model():
@@ -34,10 +33,11 @@ def test_an_explicit_step_wins_over_the_engine_default():
 
 def test_tune_reference_solves_newton_tightly():
     base = base_setting(api.load_scenario(BASE))
-    ref = reference_setting(base)
+    ref = reference_setting(base, "generalized_alpha", 2e-5)
     assert ref.tight_newton and "tight Newton" in ref.label()
     assert all(ref.overrides()[k] == v for k, v in REFERENCE_NEWTON.items())
-    assert not reference_setting(base, "rk44", 1e-5).tight_newton      # no Newton to tighten
+    default = reference_setting(base)
+    assert default.integrator == "rk44" and not default.tight_newton      # explicit: no Newton
     assert not base.tight_newton and "solver.newton_relative_tolerance" not in base.overrides()
 
 
@@ -48,15 +48,16 @@ def _run(sc, **over):
 
 
 @pytest.mark.parametrize("model", ["mean", "cylinder"])
-def test_default_newton_converges_to_the_tight_solve(model):
-    """At the default step, the default Newton settings (tolerance 1e-6, Jacobian renewed at
-    contractivity 0.1) give the tight solve's result (1e-8, Jacobian every step) well within the
-    tune tolerances (the first-Jacobian solve of before missed it: mean jerk trace 8 %)."""
+def test_default_settings_qualify_against_the_fine_reference(model):
+    """The default step and Newton settings (tolerance 1e-6, Jacobian renewed at contractivity
+    0.1) qualify against tune's fine reference (RK44 at 1e-5) with tune's tolerances: j_max 1 %,
+    jerk trace 5 %, engine speed 1 %, t_start one ECU sample (measured: crank-angle 0.20 / 0.71 /
+    0.31 % / 0, mean 0.01 / 0.10 / 0.00 % / 0)."""
     sc = api.load_scenario(BASE, {"engine.model": model})
-    default = _run(sc)
-    tight = _run(sc, **TIGHT)
-    e, _ = compare(tight, default)
-    assert e["j_max"] < 2e-3 and e["jerk"] < 0.02 and e["speed"] < 2e-3 and e["t_start"] < 1e-9, e
+    base = base_setting(sc)
+    e, _ = compare(run_once(sc, reference_setting(base)), run_once(sc, base))
+    assert e["j_max"] < 0.01 and e["jerk"] < 0.05 and e["speed"] < 0.01, e
+    assert e["t_start"] <= sc["control.sample_time_s"] + 1e-9, e
 
 
 def test_mean_engine_converges_under_step_refinement():

@@ -44,30 +44,13 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
     m["electrical"] = raw.electrical
     m["engine"] = raw.engine
     m["limits_active_samples"] = raw.models.pop("limited_samples", {})
-    info = {"stage_start_s": raw.stage_start_s, "ignored_keys": raw.ignored_keys,
-            "envelopes": _envelopes(sc, raw)}
+    info = {"stage_start_s": raw.stage_start_s, "ignored_keys": raw.ignored_keys}
     series = build_series(raw, p, j)
     lo, hi = m["jerk_window_s"]
     w = (series["t_s"] >= lo) & (series["t_s"] <= hi)
     # the TI shaft torque: what a bench's torque flange between ring side and dyno measures
     m["ti_torque_ptp_Nm"] = float(np.ptp(series["T_ti_shaft_Nm"][w])) if w.any() else None
     return Result(scenario=sc, metrics=m, series=series, ecu_log=raw.ecu_log, info=info)
-
-
-def _envelopes(sc: Scenario, raw) -> dict:
-    """Torque envelopes of both motors at the run's highest and lowest bus voltage (for plots)."""
-    import numpy as np
-
-    from .simulate import make_motors
-    u = raw.ecu_log["u_dc_V"]
-    out = {}
-    for name, motor in zip(("mg1", "mg2"), make_motors(sc)):
-        w_run = np.abs(raw.series[f"w_{name}"])
-        w_top = max(1.3 * float(w_run.max()), 1.2 * motor.base_speed_rad_s(float(u.max())))
-        w = np.linspace(-w_top, w_top, 161)
-        out[name] = {f"max {u.max():.0f} V": (w.tolist(), [motor.max_torque_Nm(x, float(u.max())) for x in w]),
-                     f"min {u.min():.0f} V": (w.tolist(), [motor.max_torque_Nm(x, float(u.min())) for x in w])}
-    return out
 
 
 def _accel_before(t, w, t_end, span_s: float):

@@ -56,7 +56,7 @@ def plot_start(result, path: str | Path | None = None):
 def plot_electrical(result, path: str | Path | None = None):
     """Battery power against its limits, SOC/voltage, and each motor's operating points
     on its torque envelope (at the run's highest and lowest bus voltage)."""
-    s, info = result.series, result.info
+    s, envelopes = result.series, result.envelopes()
     t = s["t_s"]
     fig = plt.figure(figsize=(11, 7.5), constrained_layout=True)
     gs = fig.add_gridspec(2, 2)
@@ -80,7 +80,7 @@ def plot_electrical(result, path: str | Path | None = None):
     ax2.grid(alpha=0.3)
     for k, (name, col) in enumerate((("mg1", "T_mg1_Nm"), ("mg2", "T_mg2_Nm"))):
         a = fig.add_subplot(gs[1, k])
-        env = info.get("envelopes", {}).get(name)
+        env = envelopes.get(name)
         if env:
             for label, (w, tmax) in env.items():
                 w = np.asarray(w)

@@ -73,6 +73,21 @@ class Result:
             lines.append("note          the models of this run ignore " + ", ".join(self.info["ignored_keys"]))
         return "\n".join(lines)
 
+    def envelopes(self) -> dict:
+        """Torque envelopes of both motors at the run's highest and lowest bus voltage, over the
+        speed range the run used: {motor: {label: (speeds rad/s, max torques N·m)}} (for plots;
+        computed on demand, not by every run)."""
+        from .simulate import make_motors
+        u = np.asarray(self.ecu_log["u_dc_V"])
+        out = {}
+        for name, motor in zip(("mg1", "mg2"), make_motors(self.scenario)):
+            w_run = np.abs(self.series[f"w_{name}_rad_s"])
+            w_top = max(1.3 * float(w_run.max()), 1.2 * motor.base_speed_rad_s(float(u.max())))
+            w = np.linspace(-w_top, w_top, 161)
+            out[name] = {f"max {u.max():.0f} V": (w.tolist(), [motor.max_torque_Nm(x, float(u.max())) for x in w]),
+                         f"min {u.min():.0f} V": (w.tolist(), [motor.max_torque_Nm(x, float(u.min())) for x in w])}
+        return out
+
     def plot(self, path: str | Path | None = None):
         from .plotting import plot_start
         return plot_start(self, path)

@@ -8,11 +8,13 @@ A *setting* is (integrator, step h, generalized-alpha rho_inf, ECU sample time,
 output sample time). The default ladder varies the integrator and step, and around
 three steps the spectral radius, the ECU sample time and the output sample time, one
 at a time. Each setting is run (wall time = min over a few repeats, the machine is
-noisy) and compared with a *reference* run: generalized-alpha at h = 2e-5 s with the
-scenario's rho_inf, ECU and output sample times.
+noisy) and compared with a *reference* run: RK44 at h = 1e-5 s with the scenario's ECU and
+output sample times.
 
-Why h = 2e-5 for the reference: it is converged to well below the tolerances (j_max moves
-< 0.1 % to 1e-5) at a quarter of the cost. ECU samples are taken at the first solver step
+Why RK44 at 1e-5 for the reference: it is explicit, so no Newton solve can settle a stick-slip
+switch of the damper's friction washers differently (a tight generalized-alpha solve at 2e-5 did,
+for the mean engine: ladder.py), and it is converged well below the tolerances (to 2e-5: j_max
+0.005 %, jerk trace 0.4 %) for 1-3 s a run. ECU samples are taken at the first solver step
 within half a step of their due time; ``ecu_slips`` still counts any sample that comes a
 step late (flagged ``ecu-slip``), as a guard on the clock.
 

@@ -17,7 +17,7 @@ from .writeback import TUNE_COMMENT, write_back
 def add_subcommand(sub) -> None:
     t = sub.add_parser("tune", help="run a scenario over a ladder of solver settings against a fine reference",
                        description="Run SCENARIO over a ladder of solver settings, compare each with a reference "
-                                   "run (generalized-alpha, h = 2e-5 s), print and write a table and an error-vs-cost "
+                                   "run (RK44, h = 1e-5 s), print and write a table and an error-vs-cost "
                                    "plot, and recommend the cheapest setting within the tolerances.")
     t.add_argument("scenario", help="scenario TOML file")
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (as in `run`)")
@@ -33,7 +33,7 @@ def add_subcommand(sub) -> None:
                    help="vehicle-acceleration trace error, relative (default: reported, not checked - the raw "
                         "acceleration carries kHz mesh vibration that explicit integrators do not damp)")
     t.add_argument("--ladder", choices=sorted(LADDERS), default="default", help="ladder of settings (default: default)")
-    t.add_argument("--ref-step", type=float, default=REFERENCE_STEP_S, metavar="S", help="reference step (2e-5)")
+    t.add_argument("--ref-step", type=float, default=REFERENCE_STEP_S, metavar="S", help="reference step (1e-5)")
     t.add_argument("--ref-integrator", default=REFERENCE_INTEGRATOR, choices=INTEGRATOR_ORDER,
                    help="reference integrator (generalized_alpha)")
     t.add_argument("--repeat", type=int, default=3, metavar="N",

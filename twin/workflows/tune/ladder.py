@@ -26,9 +26,15 @@ ECU_FACTORS = (2, 5)          # × the scenario's control.sample_time_s
 OUTPUT_FACTORS = (2, 4)       # × the scenario's output.sample_time_s
 QUICK_STEPS = (1e-4, 5e-4, 1e-3)
 
-REFERENCE_INTEGRATOR = "generalized_alpha"
-REFERENCE_STEP_S = 2e-5
-#: the reference's Newton solve (implicit integrators): converged tightly, the Jacobian renewed
+#: the fine reference: RK44 at 1e-5 (explicit: no Newton solve that could settle a stick-slip
+#: switch of the TDS washers or the brake differently). With the mean engine's torque evaluated at
+#: every Newton iterate (issue 10m) the tight generalized-alpha 2e-5 solve took the other course at
+#: the washers' stick-slip at 0.41 s (jerk trace 5.1 % off RK44 at 1e-5 and 2e-5, which agree to
+#: 0.001 %); RK44 at 2e-5 vs 1e-5: crank-angle 0.005 % / 0.40 % / 0.07 % (j_max / jerk / omega_e),
+#: mean 0.000 / 0.001 / 0.000 %. Cost 1-3 s per reference run.
+REFERENCE_INTEGRATOR = "rk44"
+REFERENCE_STEP_S = 1e-5
+#: the Newton solve of an implicit reference (--ref-integrator generalized_alpha) (implicit integrators): converged tightly, the Jacobian renewed
 #: every step. With the run defaults' loose solve (relative tolerance 1e-5, the first Jacobian kept)
 #: the 2e-5 reference itself stopped short: the mean engine's TDS stick-slip at 0.41 s took another
 #: course (jerk trace 8 % off, j_max 0.5 %) than the converged solution, which RK44 at 2e-5 and
