@@ -52,7 +52,7 @@ def test_validate_setting_names_each_problem():
     assert "spectral radius" in " ".join(tune.validate_setting(replace(BASE, spectral_radius=1.5)))
     assert tune.snap_up(5e-4, 2e-3) == 2e-3 and tune.snap_up(1e-3, 2.5e-4) == 1e-3
     with pytest.raises(tune.ScenarioError, match="reference"):
-        tune.reference_setting(replace(BASE, output_sample_s=3e-5))
+        tune.reference_setting(replace(BASE, output_sample_s=3.5e-5))
 
 
 # --- error metrics ---------------------------------------------------------------------------
