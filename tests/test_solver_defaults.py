@@ -11,24 +11,15 @@ from twin.workflows.tune.session import run_once
 BASE = "scenarios/baseline.toml"
 
 
-def test_default_step_follows_the_engine_model():
+def test_default_step_and_an_explicit_step():
     sc = api.load_scenario(BASE)
-    assert sc["engine.model"] == "cylinder" and sc["solver.step_s"] == 5e-4
-    mean = sc.with_overrides({"engine.model": "mean"})
-    assert mean["solver.step_s"] == 2.5e-4
+    assert sc["solver.step_s"] == 5e-4
+    assert sc.with_overrides({"engine.model": "mean"})["solver.step_s"] == 5e-4
     # the written (fully resolved) scenario shows the concrete value, and reruns with it
-    assert "step_s = 0.0005" in sc.to_toml() and "step_s = 0.00025" in mean.to_toml()
+    assert "step_s = 0.0005" in sc.to_toml()
     again = Scenario.from_dict(api.load_scenario(BASE).to_tree())
     assert again["solver.step_s"] == 5e-4 and again.hash() == sc.hash()
-
-
-def test_an_explicit_step_wins_over_the_engine_default():
-    sc = api.load_scenario(BASE, {"solver.step_s": 1e-4})
-    assert sc["solver.step_s"] == 1e-4
-    assert sc.with_overrides({"engine.model": "mean"})["solver.step_s"] == 1e-4
-    tree = {"engine": {"model": "mean"}, "solver": {"step_s": 5e-4}}
-    assert Scenario.from_dict(tree)["solver.step_s"] == 5e-4
-    assert Scenario.from_dict({"engine": {"model": "mean"}})["solver.step_s"] == 2.5e-4
+    assert api.load_scenario(BASE, {"solver.step_s": 1e-4})["solver.step_s"] == 1e-4
 
 
 def test_tune_reference_solves_newton_tightly():
@@ -61,7 +52,7 @@ def test_default_settings_qualify_against_the_fine_reference(model):
 
 
 def test_mean_engine_converges_under_step_refinement():
-    """Mean engine at the default step against half of it (same Newton settings)."""
+    """Mean engine at the default step against a 4x finer one (same Newton settings)."""
     sc = api.load_scenario(BASE, {"engine.model": "mean"})
     coarse = _run(sc)
     fine = run_once(sc, Setting("generalized_alpha", 1.25e-4, sc["solver.spectral_radius"],

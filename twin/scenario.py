@@ -23,12 +23,6 @@ from .errors import ScenarioError
 OPTIONAL = object()   # default of a key that may be absent ("none")
 
 
-class ByEngineModel(dict):
-    """Default of a key that depends on ``engine.model`` (engine model -> value): resolved when
-    the key is read and in the written scenario, so an engine-model override takes its own value
-    and an explicitly set value wins."""
-
-
 @dataclass(frozen=True)
 class Field:
     default: Any
@@ -90,12 +84,10 @@ SCHEMA: dict[str, Field] = {
     "vehicle.dynamometer": F(False, bool, doc="bench test: a speed-holding dynamometer replaces the vehicle"),
     "solver.integrator": F("generalized_alpha", str,
                            choices=("generalized_alpha", "trapezoidal", "rk44")),
-    # below 1e-5 s nothing changes but the cost (the tune reference runs at 2e-5 s). Default per
-    # engine model (issue 10n, both qualify in `hevtwin tune` against the tight-Newton reference):
-    # the crank-angle engine 5e-4 s; the mean-value engine 2.5e-4 s (its TDS washer stick-slip,
-    # the bristle mode, is under-resolved at 5e-4 s)
-    "solver.step_s": F(ByEngineModel(cylinder=5e-4, mean=2.5e-4), float, 1e-5, 1e-2, unit="s",
-                       doc="solver step (default: 5e-4 crank-angle engine, 2.5e-4 mean-value engine)"),
+    # below 1e-5 s nothing changes but the cost (the tune reference is RK44 at 1e-5 s). 5e-4 s
+    # qualifies in `hevtwin tune` for both engine models (issue 10: crank-angle j_max 0.20 %,
+    # jerk trace 0.71 %, omega_e 0.31 %; mean 0.07 / 0.40 / 0.01 %; t_start exact)
+    "solver.step_s": F(5e-4, float, 1e-5, 1e-2, unit="s"),
     "solver.spectral_radius": F(0.8, float, 0.0, 1.0, doc="generalized-alpha rho_inf"),
     "solver.fuse_meshes": F(True, bool, doc="the 12 mesh spring-dampers as one GenericODE2 (false: 12 items)"),
     "solver.newton_relative_tolerance": F(1e-6, float, 0.0, 1e-2, lo_open=True,
@@ -235,8 +227,6 @@ class Scenario:
     # --- access ---
     def __getitem__(self, key: str) -> Any:
         v = self.values[key]
-        if isinstance(v, ByEngineModel):
-            return v[self.values["engine.model"]]
         return None if v is OPTIONAL else v
 
     def data_overrides(self, component: str) -> dict[str, Any]:
