@@ -150,4 +150,4 @@ def test_bad_communication_step_fails_the_step_with_a_message(fmu):
     except Exception:       # an importer may also stop with an error: either way no hang, no crash
         r = None
     assert r is None or r["time"][-1] < 3.75e-4
-    assert "communication step 0.000375 s is not a whole multiple of solver.step_s = 0.00025 s" in messages
+    assert "communication step 0.000375 s is not a whole multiple of solver.step_s = 0.0005 s" in messages
