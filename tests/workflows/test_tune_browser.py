@@ -194,10 +194,10 @@ def test_live_page_reruns_on_change_and_redraws(server, browser):
     assert second["cand_path"] != first["cand_path"]          # the plot was redrawn with new data
     assert second["reference"]["j_max [m/s³]"] != first["reference"]["j_max [m/s³]"]   # new parameters, new reference
 
-    # 2) a solver setting typed into the step field: h = 5e-4 s
-    cdp.type_into("step_s", "5e-4")
+    # 2) a solver setting typed into the step field: h = 2.5e-4 s (the default is 5e-4)
+    cdp.type_into("step_s", "2.5e-4")
     third = _wait_job_done(cdp, 3)
-    assert "h=0.0005" in third["status"]
+    assert "h=0.00025" in third["status"]
     assert third["cand_path"] != second["cand_path"]
     assert third["reference"] == second["reference"]          # same parameters: the cached reference
     assert third["metrics"]["solver wall [s]"] != second["metrics"]["solver wall [s]"]
