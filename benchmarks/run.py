@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 from twin import api  # noqa: E402
 from twin.workflows.tune.ladder import base_setting, reference_setting  # noqa: E402
 from twin.workflows.tune.measures import compare  # noqa: E402
-from twin.workflows.tune.recommend import Tolerances  # noqa: E402
+from twin.workflows.tune.recommend import Tolerances, within  # noqa: E402
 from twin.workflows.tune.session import run_once  # noqa: E402
 
 BASELINE = ROOT / "scenarios" / "baseline.toml"
@@ -72,7 +72,7 @@ def accuracy(sc, ref_cache: dict) -> dict:
         ref_cache[key] = run_once(sc, ref_s)
     errs, _ = compare(ref_cache[key], run_once(sc, base))
     tol = Tolerances(t_start=sc["control.sample_time_s"]).checked()
-    errs["qualifies"] = all(errs[c] <= v + 1e-12 for c, v in tol.items())
+    errs["qualifies"] = all(within(errs[c], v) for c, v in tol.items())
     return errs
 
 

@@ -288,3 +288,11 @@ def test_server_supersedes_stale_runs_and_reports_failures():
         assert cfg["reference"]["step_s"] == tune.REFERENCE_STEP_S and "A" in cfg["operating_points"]
     finally:
         srv.stop()
+
+
+def test_a_start_one_ecu_sample_off_is_within_one_sample():
+    """t_start lies on the ECU grid: one sample off, as a difference of sums of steps, passes;
+    two samples, or a hair more than one, do not."""
+    from twin.workflows.tune.recommend import within
+    assert 0.653 - 0.652 > 1e-3 and within(0.653 - 0.652, 1e-3)
+    assert not within(0.654 - 0.652, 1e-3) and not within(1.001e-3, 1e-3)

@@ -77,6 +77,13 @@ class Row:
         return " ".join(f)
 
 
+def within(error: float, tolerance: float) -> bool:
+    """error <= tolerance, up to round-off: t_start lies on the ECU's grid, so a start one sample
+    off the reference differs by the sample time computed as a difference of two sums of steps
+    (0.653 - 0.652 = 0.0010000000000000009), which is "one ECU sample" and passes."""
+    return error <= tolerance * (1.0 + 1e-9)
+
+
 def evaluate(row: Row, tol: Tolerances, ref_status: str = "ok") -> Row:
     """Fill row.failed from its errors, and mark it unstable when an error is far over its
     tolerance and still growing (or non-finite)."""
@@ -84,7 +91,7 @@ def evaluate(row: Row, tol: Tolerances, ref_status: str = "ok") -> Row:
         row.failed = []
         return row
     checked = tol.checked()
-    row.failed = [c for c in CRITERIA if c in checked and not (row.errors.get(c, math.inf) <= checked[c])]
+    row.failed = [c for c in CRITERIA if c in checked and not within(row.errors.get(c, math.inf), checked[c])]
     if row.status != ref_status and not row.is_reference:
         row.failed.append("status")
     nonfinite = any(not math.isfinite(row.errors.get(c, 0.0)) for c in TRACES)
