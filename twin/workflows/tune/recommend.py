@@ -80,8 +80,9 @@ class Row:
 def within(error: float, tolerance: float) -> bool:
     """error <= tolerance, up to round-off: t_start lies on the ECU's grid, so a start one sample
     off the reference differs by the sample time computed as a difference of two sums of steps
-    (0.653 - 0.652 = 0.0010000000000000009), which is "one ECU sample" and passes."""
-    return error <= tolerance * (1.0 + 1e-9)
+    (0.653 - 0.652 = 0.0010000000000000009; against the RK44 reference's 1e-5 steps 1.1e-12 over),
+    which is "one ECU sample" and passes (slack 1e-6 of the tolerance: 1 ns on 1 ms)."""
+    return error <= tolerance * (1.0 + 1e-6)
 
 
 def evaluate(row: Row, tol: Tolerances, ref_status: str = "ok") -> Row:
