@@ -433,31 +433,7 @@ class ExudynPlant:
         ripple, var_set = self.engine_ripple, exu.symbolic.variables.Set
         pre = ripple.prefix
         k_t0, k_h, k_T0, k_T1 = pre + "t0", pre + "h", pre + "T0", pre + "T1"
-        if self.engine_implicit:
-            from bodies.cylinder.state import _DER
-            der = engine._st[_DER]
-            lp = self.engine_lin_prefix
-            k_K, k_D, k_th, k_w = lp + "K", lp + "D", lp + "th", lp + "w"
-
-            def update_implicit(t: float, h: float, w_e: float) -> None:
-                th = get_node(n, _POS)
-                t_start = self._engine_t_end
-                if t_start is None:
-                    t_start = engine.torque(th, w_e)
-                T = self._engine_t_end = self.engine_torque_Nm = step(th, w_e, h)
-                var_set(k_t0, t)
-                if h != ripple._h:
-                    ripple._h = h
-                    var_set(k_h, h)
-                var_set(k_T0, t_start)
-                var_set(k_T1, T)
-                var_set(k_K, der[0])
-                var_set(k_D, der[1])
-                var_set(k_th, th + w_e * h)
-                var_set(k_w, w_e)
-            return update_implicit
-
-        def update_ripple(t: float, h: float, w_e: float) -> None:
+        def update_ripple(t: float, h: float, w_e: float) -> float:
             th = get_node(n, _POS)
             t_start = self._engine_t_end
             if t_start is None:
@@ -470,7 +446,23 @@ class ExudynPlant:
                 var_set(k_h, h)
             var_set(k_T0, t_start)
             var_set(k_T1, T)
-        return update_ripple
+            return th
+
+        if not self.engine_implicit:
+            return update_ripple
+        from bodies.cylinder.state import _DER
+        der = engine._st[_DER]
+        lp = self.engine_lin_prefix
+        k_K, k_D, k_th, k_w = lp + "K", lp + "D", lp + "th", lp + "w"
+
+        def update_implicit(t: float, h: float, w_e: float) -> None:
+            """update_ripple, then the linearisation about the step's predicted end point."""
+            th = update_ripple(t, h, w_e)
+            var_set(k_K, der[0])
+            var_set(k_D, der[1])
+            var_set(k_th, th + w_e * h)
+            var_set(k_w, w_e)
+        return update_implicit
 
     def release(self) -> None:
         """Drop the user functions and the system: they refer back to Python objects that refer

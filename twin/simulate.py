@@ -509,32 +509,19 @@ class Simulation:
         """The pre-step (every solver step), guarded: a component model refusing its inputs stops
         the run cleanly. Exudyn calls it with the time t at the END of the step it is about to
         solve, the state still at its start t0 = t - h: the ECU samples that state at t0 (its
-        commands act from t0), the brake pressure is advanced to t and the engine's torque is
-        set for the step [t0, t] (the solver evaluates loads at t). Hot path: bound methods, node
-        index and objects looked up once in _bind_pre_step; the same operations as
-        plant.update_brake, plant.speed and plant.update_engine_load."""
+        commands act from t0), the brake pressure is advanced to t (both in _pre_step_plain) and
+        the engine's torque is set for the step [t0, t] (the solver evaluates loads at t). Hot
+        path: bound methods, node index and objects looked up once in _bind_pre_step; the same
+        operations as plant.update_brake, plant.speed and plant.update_engine_load."""
+        if not self._pre_step_plain(mbs_, t):
+            return False
         try:
-            state, h = self.state, self.h
-            state["t"] = t
-            t0 = t - h
-            if self._jac_restore is not None:
-                self.solver.conv.jacobianUpdateRequested = self._jac_restore
-                self._jac_restore = None
-            if self._chunk_end is not None and t + 1.5 * h > self._chunk_end:
-                self._sensor_clock = self.solver.output.lastSensorsWritten     # before the call's last step
-            if t0 + 0.5 * h >= state["next"]:      # this ECU sample (half a step of slack)
-                if not self._ecu_sample(t0):
-                    return False
-            bp = self._b1_pressure
-            if abs(bp.value - bp.cmd) < 1.0:       # settled: HydraulicPressure.advance only keeps the time
-                bp.t = t
-            else:
-                self._update_brake(t)
             w_e = self._get_node(self._n_engine, _VEL)
             if not abs(w_e) < 1e4:         # also catches NaN: stop before the engine model sees it
-                state["stop"] = f"run diverged at t = {t:.4f} s (engine speed {w_e:.3g} rad/s)"
+                self.state["stop"] = f"run diverged at t = {t:.4f} s (engine speed {w_e:.3g} rad/s)"
                 return False
-            self._update_engine_load(t0, h, w_e)
+            h = self.h
+            self._update_engine_load(t - h, h, w_e)
             return True
         except Exception as exc:        # a component model refused its inputs: stop cleanly
             self.state["stop"] = f"run failed at t = {t:.4f} s: {type(exc).__name__}: {exc}"
@@ -543,8 +530,8 @@ class Simulation:
     def _pre_step_plain(self, mbs_, t):
         """The pre-step without an engine step (the mean engine coupled implicitly: its torque, as
         the road load, is a symbolic force the solver evaluates): the ECU sample when due and the
-        brake pressure. As _guarded_pre_step but the engine update and its per-step speed check
-        (the ECU sample checks every measured speed)."""
+        brake pressure; the crank-angle engine's _guarded_pre_step adds its engine step (and a
+        per-step crank-speed check; here the ECU sample checks every measured speed)."""
         try:
             state = self.state
             state["t"] = t
