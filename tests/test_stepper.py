@@ -110,3 +110,25 @@ def test_run_stops_after_ignition_unless_told_not_to():
     sim.advance_to(1.0)
     assert sim.done and sim.outputs()["fired"]
     assert sim.finish().sim_time_s == pytest.approx(1.0)
+
+
+def test_a_newton_failure_stops_the_run_instead_of_a_silent_step_cut(monkeypatch):
+    """Exudyn halves a step whose Newton solve fails and retries it; the model's pre-step, ECU
+    clock and output grid assume the fixed step, so the run must stop there with the time, not
+    go on as a silently wrong run. Newton is made to fail: full Newton, 2 iterations, an
+    unreachable tolerance."""
+    import exudyn as exu
+    import twin.simulate as sim_mod
+    from twin.errors import SimulationError
+    original = exu.SimulationSettings
+
+    def failing_newton():
+        ss = original()
+        ss.timeIntegration.newton.useModifiedNewton = False
+        ss.timeIntegration.newton.maxIterations = 2
+        return ss
+
+    monkeypatch.setattr(sim_mod.exu, "SimulationSettings", failing_newton)
+    with pytest.raises(SimulationError, match=r"did not converge in the step from t = 0\.\d{4} s \(Newton failed"):
+        api.run("scenarios/baseline.toml", {"engine.model": "mean", "solver.newton_relative_tolerance": 1e-15,
+                                            "simulation.end_time_s": 0.2})

@@ -534,6 +534,14 @@ class Simulation:
         per-step crank-speed check; here the ECU sample checks every measured speed)."""
         try:
             state = self.state
+            if t - state["t"] < 0.999 * self.h:
+                # Exudyn's adaptive step cut a step (its Newton solve failed) and retries it: the
+                # ECU clock, the engine step and the output grid assume the fixed step, so stop
+                t0 = state["t"] - self.h
+                state["stop"] = (f"solver did not converge in the step from t = {t0:.4f} s (Newton failed; "
+                                 f"the solver cut the step to {t - t0:.3g} s, which the fixed-step model "
+                                 f"cannot follow): try a smaller solver.step_s")
+                return False
             state["t"] = t
             if self._jac_restore is not None:
                 self.solver.conv.jacobianUpdateRequested = self._jac_restore
