@@ -128,26 +128,37 @@ class StepConstant:
         return sym
 
 
-def add_speed_torque(mbs, m_ground: int, m_node: int, torque):
-    """A torque T(t, w) on a rotor (w its speed) as a CoordinateSpringDamper (ground, rotor) whose
-    symbolic spring force is f = -T(t, deltaL_t) (Exudyn: -f acts on the second marker; deltaL_t
-    = the rotor's speed): :func:`set_speed_torque`. Returns (object, symbolic function: keep it)."""
+def add_state_torque(mbs, m_ground: int, m_node: int, torque):
+    """A torque T(t, q, w) on a rotor (q its angle, w its speed) as a CoordinateSpringDamper
+    (ground, rotor) whose symbolic spring force is f = -T(t, deltaL, deltaL_t) (Exudyn: -f acts
+    on the second marker; deltaL, deltaL_t = the rotor's angle and speed): :func:`set_state_torque`.
+    Returns (object, symbolic function: keep it)."""
     obj = mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_node], stiffness=0.0, damping=0.0))
-    return obj, set_speed_torque(mbs, obj, torque)
+    return obj, set_state_torque(mbs, obj, torque)
 
 
-def set_speed_torque(mbs, obj: int, torque):
-    """Install T(t, w) on the item of :func:`add_speed_torque`: ``torque(t, w)`` is recorded once
-    with symbolic arguments (use exudyn.symbolic's functions in it), then the solver evaluates it
-    in C++ at every Newton iterate (implicit, no Python per step). Returns the symbolic function."""
+def set_state_torque(mbs, obj: int, torque):
+    """Install T(t, q, w) on the item of :func:`add_state_torque`: ``torque(t, q, w)`` is recorded
+    once with symbolic arguments (use exudyn.symbolic's functions in it), then the solver evaluates
+    it in C++ at every Newton iterate (implicit, no Python per step). Returns the symbolic function."""
     from exudyn.advancedUtilities import CreateSymbolicUserFunction
 
     def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
-        return -torque(t, deltaL_t)
+        return -torque(t, deltaL, deltaL_t)
 
     sym = CreateSymbolicUserFunction(mbs, uf, "springForceUserFunction", obj)
     mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
     return sym
+
+
+def add_speed_torque(mbs, m_ground: int, m_node: int, torque):
+    """:func:`add_state_torque` for a torque T(t, w) of the rotor's speed alone."""
+    return add_state_torque(mbs, m_ground, m_node, lambda t, q, w: torque(t, w))
+
+
+def set_speed_torque(mbs, obj: int, torque):
+    """:func:`set_state_torque` for a torque T(t, w) of the rotor's speed alone."""
+    return set_state_torque(mbs, obj, lambda t, q, w: torque(t, w))
 
 
 def mean_engine_torque(engine, prefix: str):
@@ -330,24 +341,16 @@ class ExudynPlant:
         self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
 
     def _add_engine_correction(self, m_ground: int, m_engine: int):
-        """The implicit part of the engine torque: a CoordinateSpringDamper (ground, crank) with a
-        symbolic force f = -(K·(q - theta_1) + D·(q_t - omega_1)) (Exudyn: -f acts on the crank),
-        its four parameters symbolic variables (``engine_load_updater`` sets them every step)."""
-        from exudyn.advancedUtilities import CreateSymbolicUserFunction
+        """The implicit part of the engine torque: K·(q - theta_1) + D·(q_t - omega_1) on the crank
+        (:func:`add_state_torque`), its four parameters symbolic variables (``engine_load_updater``
+        sets them every step)."""
         self.engine_lin_prefix = pre = f"elin{id(self)}_"
         var = exu.symbolic.variables
         for k in ("K", "D", "th", "w"):
             var.Set(pre + k, 0.0)
-        obj = self.mbs.AddObject(CoordinateSpringDamper(markerNumbers=[m_ground, m_engine], stiffness=0.0,
-                                                        damping=0.0))
         get = var.Get
-
-        def uf(mbs_, t, itemNumber, deltaL, deltaL_t, stiffness, damping, offset):
-            return -(get(pre + "K") * (deltaL - get(pre + "th")) + get(pre + "D") * (deltaL_t - get(pre + "w")))
-
-        sym = CreateSymbolicUserFunction(self.mbs, uf, "springForceUserFunction", obj)
-        self.mbs.SetObjectParameter(obj, "springForceUserFunction", sym)
-        return obj, sym
+        return add_state_torque(self.mbs, m_ground, m_engine, lambda t, q, w: (
+            get(pre + "K") * (q - get(pre + "th")) + get(pre + "D") * (w - get(pre + "w"))))
 
     def _add_mean_engine(self, m_ground: int, m_engine: int):
         """The mean engine's torque as a speed force item on the crank (:class:`MeanEngineTorque`)."""
