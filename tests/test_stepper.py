@@ -125,10 +125,32 @@ def test_a_newton_failure_stops_the_run_instead_of_a_silent_step_cut(monkeypatch
     def failing_newton():
         ss = original()
         ss.timeIntegration.newton.useModifiedNewton = False
-        ss.timeIntegration.newton.maxIterations = 2
         return ss
 
     monkeypatch.setattr(sim_mod.exu, "SimulationSettings", failing_newton)
     with pytest.raises(SimulationError, match=r"did not converge in the step from t = 0\.\d{4} s \(Newton failed"):
         api.run("scenarios/baseline.toml", {"engine.model": "mean", "solver.newton_relative_tolerance": 1e-15,
-                                            "simulation.end_time_s": 0.2})
+                                            "solver.newton_max_iterations": 2, "simulation.end_time_s": 0.2})
+
+
+# A hard B1 release: a point of the sensitivity study's Morris design (at the 4th fit) whose
+# release step needs more than Exudyn's default of 25 Newton iterations (7 of the 1,576 runs did;
+# with 25 they stopped with the named failure, with the default 200 all converge).
+HARD_RELEASE = {"operating_point.name": "G", "control.compensation": True, "engine.ert_ratio": 0.6,
+                "engine.coolant_temp_C": 85.0, "engine.initial_crank_angle_deg": 290 / 3,
+                "engine.manifold_pressure_kPa": 60.0, "engine.ivc_deg": 50.0, "control.scurve_a": 19.57433820584432,
+                "control.scurve_b": 1250 / 3, "control.scurve_c": 0.65 / 3, "battery.temperature_C": -10.0,
+                "battery.soc_pct": 190 / 3, "battery.discharge_limit_kW": 185 / 3, "battery.charge_limit_kW": 55.0,
+                "motors.mg1_torque_ratio": 1.4, "motors.mg2_torque_ratio": 11 / 15,
+                "control.torque_rate_limit_Nm_s": 1e4, "simulation.end_time_s": 0.25}
+
+
+def test_a_hard_b1_release_converges_with_the_default_newton_iterations():
+    """The release step that needs more than Exudyn's 25 iterations converges within the default
+    solver.newton_max_iterations, which is what Exudyn is given."""
+    from twin.simulate import Simulation
+    res = api.run("scenarios/baseline.toml", HARD_RELEASE)
+    assert res.metrics["status"] in ("ok", "not_started") and res.metrics["sim_time_s"] == pytest.approx(0.25)
+    sim = Simulation(api.load_scenario("scenarios/baseline.toml", {"solver.newton_max_iterations": 40}))
+    sim.initialize()
+    assert sim.ss.timeIntegration.newton.maxIterations == 40

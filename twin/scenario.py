@@ -58,7 +58,12 @@ SCHEMA: dict[str, Field] = {
     "control.ecvt_engine_speed_rpm": F(1200.0, float, 0.0, 6000.0, unit="rpm"),
     "control.ecvt_speed_gain_1_s": F(8.0, float, 0.0, 1000.0, unit="1/s"),
     "control.ecvt_alpha_max_rad_s2": F(400.0, float, 0.0, 1e4, unit="rad/s²", lo_open=True),
-    "control.derivative_filter_s": F(0.005, float, 0.0, 1.0, unit="s"),
+    # first-order filter on the ECU's differentiated speeds (they feed the compensation
+    # estimate): 0.3 ms, a ~500 Hz filter far above the ~20 Hz driveline content. Calibrated in
+    # the 3rd fit, where it sat at this bound; frozen there in the 4th (docs/calibration.md): an
+    # unfiltered difference makes the compensation commands jump at the B1 release, and Newton
+    # then fails in ~1 % of a random sensitivity sample
+    "control.derivative_filter_s": F(0.0003, float, 0.0, 1.0, unit="s"),
     "control.ring_priority": F(False, bool, doc="MG1 at its envelope: re-split MG2 so the ring torque is kept"),
     "control.speed_filter_s": F(0.01, float, 0.0, 1.0, unit="s",
                                 doc="low-pass of the crank speed used for the ignition decision"),
@@ -102,6 +107,11 @@ SCHEMA: dict[str, Field] = {
     "solver.newton_jacobian_every_step": F(False, bool,
                                            doc="renew the Newton Jacobian at every step (the tune "
                                                "reference's tight solve; slower)"),
+    # Exudyn's default of 25 is too few at a hard B1 release (compensation on, fast S-curve,
+    # low ERT: 26-40 iterations in one step); a step that needs more is cut by Exudyn, which the
+    # fixed-step model refuses (SimulationError). More allowed iterations cost nothing elsewhere.
+    "solver.newton_max_iterations": F(200.0, float, 1.0, 1000.0,
+                                      doc="implicit solvers' Newton iterations allowed per step"),
     "solver.engine_coupling": F("implicit", str, choices=("implicit", "explicit"),
                                 doc="crank-angle engine torque: linearised in the crank's motion within the "
                                     "step (implicit) or its predicted end value held (explicit); mean engine: "

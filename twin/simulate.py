@@ -228,6 +228,7 @@ class Simulation:
         newton.relativeTolerance = sc["solver.newton_relative_tolerance"]
         newton.modifiedNewtonContractivity = sc["solver.newton_contractivity"]
         newton.modifiedNewtonJacUpdatePerStep = sc["solver.newton_jacobian_every_step"]
+        newton.maxIterations = int(round(sc["solver.newton_max_iterations"]))
         ss.displayStatistics = False
         ss.displayComputationTime = False
         self.solver = _solver(sc["solver.integrator"])
