@@ -147,10 +147,60 @@ HARD_RELEASE = {"operating_point.name": "G", "control.compensation": True, "engi
 
 def test_a_hard_b1_release_converges_with_the_default_newton_iterations():
     """The release step that needs more than Exudyn's 25 iterations converges within the default
-    solver.newton_max_iterations, which is what Exudyn is given."""
+    solver.newton_max_iterations (without the retry), which is what Exudyn is given."""
     from twin.simulate import Simulation
-    res = api.run("scenarios/baseline.toml", HARD_RELEASE)
+    res = api.run("scenarios/baseline.toml", dict(HARD_RELEASE, **{"solver.retry": False}))
     assert res.metrics["status"] in ("ok", "not_started") and res.metrics["sim_time_s"] == pytest.approx(0.25)
     sim = Simulation(api.load_scenario("scenarios/baseline.toml", {"solver.newton_max_iterations": 40}))
     sim.initialize()
     assert sim.ss.timeIntegration.newton.maxIterations == 40
+
+
+def test_a_failed_newton_solve_is_retried_and_the_run_records_how(monkeypatch):
+    """With solver.retry (default) a start whose Newton solve fails is run again with full
+    Newton, then at half the step; the result carries the scenario that ran (so it reruns
+    exactly) and metrics.solver_retry. Without retry the failure stands."""
+    import twin.simulate as sim_mod
+    from twin.errors import SimulationError
+    real, calls = sim_mod._simulate_once, []
+
+    def flaky(sc, progress, full_record):      # modified Newton "fails", full Newton works
+        calls.append((sc["solver.newton_modified"], sc["solver.step_s"]))
+        if sc["solver.newton_modified"]:
+            raise SimulationError("solver did not converge in the step from t = 0.1570 s (Newton failed)")
+        return real(sc, progress, full_record)
+
+    monkeypatch.setattr(sim_mod, "_simulate_once", flaky)
+    short = {"engine.model": "mean", "simulation.end_time_s": 0.3}
+    res = api.run("scenarios/baseline.toml", short)
+    assert calls == [(True, 5e-4), (False, 5e-4)]
+    assert res.metrics["solver_retry"]["with"] == {"solver.newton_modified": False}
+    assert res.scenario["solver.newton_modified"] is False and res.metrics["sim_time_s"] == pytest.approx(0.3)
+    assert "rerun with solver.newton_modified = false" in res.summary()
+    with pytest.raises(SimulationError, match="did not converge"):
+        api.run("scenarios/baseline.toml", dict(short, **{"solver.retry": False}))
+
+
+def test_retries_that_fail_too_end_in_one_named_error(monkeypatch):
+    import twin.simulate as sim_mod
+    from twin.errors import SimulationError
+    calls = []
+
+    def failing(sc, progress, full_record):
+        calls.append((sc["solver.newton_modified"], sc["solver.step_s"]))
+        raise SimulationError("solver did not converge in the step from t = 0.1570 s (Newton failed)")
+
+    monkeypatch.setattr(sim_mod, "_simulate_once", failing)
+    with pytest.raises(SimulationError, match=r"t = 0\.1570 s .*retries with full Newton and with h = 0\.00025 s failed too"):
+        api.run("scenarios/baseline.toml", {"engine.model": "mean"})
+    assert calls == [(True, 5e-4), (False, 5e-4), (False, 2.5e-4)]
+
+
+def test_full_newton_reaches_the_modified_newton_solution():
+    """The first retry's setting changes how the solve gets there, not where: the baseline's crank
+    with full Newton stays within tune's engine-speed tolerance (1 %) of the default run (measured
+    0.35 %: the damper washers' stick-slip switches settle a little differently)."""
+    a = api.run("scenarios/baseline.toml", {"simulation.end_time_s": 0.6})
+    b = api.run("scenarios/baseline.toml", {"simulation.end_time_s": 0.6, "solver.newton_modified": False})
+    wa, wb = a.series["w_engine_rad_s"], b.series["w_engine_rad_s"]
+    assert np.max(np.abs(wa - wb)) < 1e-2 * np.max(np.abs(wa))

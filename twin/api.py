@@ -32,6 +32,7 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
     if overrides:
         sc = sc.with_overrides(overrides)
     raw = simulate(sc, progress=progress)
+    sc = raw.scenario or sc                     # a retry ran other solver settings: record those
     p = parameters.build(sc)
     t = raw.series["t"]
     a_v = raw.series["a_vehicle"] * p.vehicle["wheel_radius_m"] / p.i0
@@ -44,6 +45,7 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
     m["electrical"] = raw.electrical
     m["engine"] = raw.engine
     m["limits_active_samples"] = raw.models.pop("limited_samples", {})
+    m["solver_retry"] = raw.retry
     info = {"stage_start_s": raw.stage_start_s, "ignored_keys": raw.ignored_keys}
     series = build_series(raw, p, j)
     lo, hi = m["jerk_window_s"]

@@ -69,6 +69,11 @@ class Result:
             f"t_start       {fmt(m['t_start'], '.3f')} s   (t0 = {fmt(m['t0'], '.3f')} s, tf = {fmt(m['tf'], '.3f')} s)",
             f"sim / wall    {m['sim_time_s']:.3f} s / {m['wall_s']:.3f} s   (real-time factor {m['real_time_factor']:.1f})",
         ]
+        if m.get("solver_retry"):
+            fix = ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {str(v).lower()}"
+                            for k, v in m["solver_retry"]["with"].items())
+            lines.append(f"note          the default solve failed ({m['solver_retry']['after'].split(' (')[0]}); "
+                         f"rerun with {fix}")
         if self.info.get("ignored_keys"):
             lines.append("note          the models of this run ignore " + ", ".join(self.info["ignored_keys"]))
         return "\n".join(lines)

@@ -112,6 +112,14 @@ SCHEMA: dict[str, Field] = {
     # fixed-step model refuses (SimulationError). More allowed iterations cost nothing elsewhere.
     "solver.newton_max_iterations": F(200.0, float, 1.0, 1000.0,
                                       doc="implicit solvers' Newton iterations allowed per step"),
+    "solver.newton_modified": F(True, bool,
+                                doc="modified Newton (the Jacobian kept while it converges); false: a fresh "
+                                    "Jacobian at every iteration (slower, more robust)"),
+    # a step whose Newton solve fails stops the run (the fixed-step model cannot follow Exudyn's
+    # step cut); with retry the start is run again with full Newton, then with half the step,
+    # and the result records which setting it needed (metrics.solver_retry)
+    "solver.retry": F(True, bool, doc="rerun a start whose Newton solve failed with full Newton, then "
+                                      "with half the step"),
     "solver.engine_coupling": F("implicit", str, choices=("implicit", "explicit"),
                                 doc="crank-angle engine torque: linearised in the crank's motion within the "
                                     "step (implicit) or its predicted end value held (explicit); mean engine: "

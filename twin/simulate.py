@@ -52,6 +52,8 @@ class RawRun:
     models: dict
     electrical: dict
     engine: dict
+    scenario: Scenario | None = None     # the scenario actually run, when a retry changed its solver
+    retry: dict | None = None            # {"after": the first failure, "with": the settings that worked}
 
 
 def make_engine(sc: Scenario, eng: dict):
@@ -229,6 +231,7 @@ class Simulation:
         newton.modifiedNewtonContractivity = sc["solver.newton_contractivity"]
         newton.modifiedNewtonJacUpdatePerStep = sc["solver.newton_jacobian_every_step"]
         newton.maxIterations = int(round(sc["solver.newton_max_iterations"]))
+        newton.useModifiedNewton = sc["solver.newton_modified"]
         ss.displayStatistics = False
         ss.displayComputationTime = False
         self.solver = _solver(sc["solver.integrator"])
@@ -676,9 +679,43 @@ def _one_run_rows(t: np.ndarray, dt: float) -> np.ndarray:
     return keep
 
 
-def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
-    """One run start to end: Simulation(sc).initialize(), advance_to(end), finish()."""
+NEWTON_FAILURE = "solver did not converge"
+
+
+def retry_settings(sc: Scenario) -> list[dict]:
+    """The solver settings a start whose Newton solve failed is run again with, in order: full
+    Newton (a fresh Jacobian every iteration: modified Newton's kept Jacobian can fail at the B1
+    release's stick-slip switch), then full Newton at half the step."""
+    return [{"solver.newton_modified": False},
+            {"solver.newton_modified": False, "solver.step_s": sc["solver.step_s"] / 2}]
+
+
+def _simulate_once(sc: Scenario, progress, full_record: bool) -> RawRun:
     sim = Simulation(sc, progress=progress, full_record=full_record)
     sim.initialize()
     sim.advance_to(sim.ss.timeIntegration.numberOfSteps * sim.h)
     return sim.finish()
+
+
+def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
+    """One run start to end: Simulation(sc).initialize(), advance_to(end), finish(). If a step's
+    Newton solve fails and ``solver.retry`` is on, the start is run again with the settings of
+    :func:`retry_settings`; the RawRun then carries the scenario that ran and what it needed."""
+    try:
+        return _simulate_once(sc, progress, full_record)
+    except SimulationError as exc:
+        if not (sc["solver.retry"] and str(exc).startswith(NEWTON_FAILURE)):
+            raise
+        first = str(exc)
+    for fix in retry_settings(sc):
+        sc_fix = sc.with_overrides(fix)
+        try:
+            raw = _simulate_once(sc_fix, progress, full_record)
+        except SimulationError as exc:
+            if not str(exc).startswith(NEWTON_FAILURE):
+                raise
+            continue
+        raw.scenario, raw.retry = sc_fix, {"after": first, "with": fix}
+        return raw
+    raise SimulationError(f"{first}; the retries with full Newton and with h = {sc['solver.step_s'] / 2:g} s "
+                          f"failed too")

@@ -63,6 +63,11 @@ class Setting:
             o.update(REFERENCE_NEWTON)
         return o
 
+    def run_overrides(self) -> dict[str, Any]:
+        """What a tune run of this setting sets: its overrides, and no retry (a setting whose
+        Newton solve fails is reported as failed, not silently run with other settings)."""
+        return {**self.overrides(), "solver.retry": False}
+
     def key(self) -> tuple:
         return (self.integrator, _r(self.step_s), _r(self.spectral_radius), _r(self.control_sample_s),
                 _r(self.output_sample_s), self.tight_newton)

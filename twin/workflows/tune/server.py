@@ -92,7 +92,7 @@ def _job_main(conn, payload: dict) -> None:
                 last[0] = now
                 conn.send(("progress", float(t), float(t_end)))
 
-        res = api.run(sc, setting.overrides(), progress=progress)
+        res = api.run(sc, setting.run_overrides(), progress=progress)
         m = res.metrics
         out = {"metrics": {k: m.get(k) for k in ("j_max", "t_start", "t0", "tf", "t_release", "status", "message",
                                                    "wall_s", "sim_time_s", "real_time_factor", "ignored_keys")},

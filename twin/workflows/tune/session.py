@@ -29,7 +29,7 @@ def run_once(sc, setting: Setting) -> dict:
     from twin import api
     import exudyn
     exudyn.config.suppressWarnings = True
-    res = api.run(sc, setting.overrides())
+    res = api.run(sc, setting.run_overrides())
     m = res.metrics
     return {"metrics": {k: m.get(k) for k in ("j_max", "t_start", "t0", "tf", "t_release", "status", "message",
                                                  "wall_s", "sim_time_s", "real_time_factor", "ignored_keys")},
