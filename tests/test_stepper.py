@@ -177,6 +177,9 @@ def test_a_failed_newton_solve_is_retried_and_the_run_records_how(monkeypatch):
     assert res.metrics["solver_retry"]["with"] == {"solver.newton_modified": False}
     assert res.scenario["solver.newton_modified"] is False and res.metrics["sim_time_s"] == pytest.approx(0.3)
     assert "rerun with solver.newton_modified = false" in res.summary()
+    # studies key their rows by the scenario they asked for; the retried one is named beside it
+    assert res.metrics["scenario_hash"] == api.load_scenario("scenarios/baseline.toml", short).hash()
+    assert res.metrics["solver_retry"]["scenario_hash"] == res.scenario.hash() != res.metrics["scenario_hash"]
     with pytest.raises(SimulationError, match="did not converge"):
         api.run("scenarios/baseline.toml", dict(short, **{"solver.retry": False}))
 

@@ -32,6 +32,7 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
     if overrides:
         sc = sc.with_overrides(overrides)
     raw = simulate(sc, progress=progress)
+    requested_hash = sc.hash()                  # what studies key their rows by (--resume)
     sc = raw.scenario or sc                     # a retry ran other solver settings: record those
     p = parameters.build(sc)
     t = raw.series["t"]
@@ -40,12 +41,12 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
                                  sc["metrics.window_after_ignition_s"])
     m.update(status=raw.status, message=raw.message, sim_time_s=raw.sim_time_s, wall_s=raw.wall_s,
              real_time_factor=raw.sim_time_s / raw.wall_s if raw.wall_s > 0 else float("inf"),
-             scenario_hash=sc.hash(), models=raw.models, ignored_keys=raw.ignored_keys)
+             scenario_hash=requested_hash, models=raw.models, ignored_keys=raw.ignored_keys)
     m["engine_accel_at_ignition_rad_s2"] = _accel_before(t, raw.series["w_engine"], m["tf"], 0.02)
     m["electrical"] = raw.electrical
     m["engine"] = raw.engine
     m["limits_active_samples"] = raw.models.pop("limited_samples", {})
-    m["solver_retry"] = raw.retry
+    m["solver_retry"] = raw.retry and {**raw.retry, "scenario_hash": sc.hash()}
     info = {"stage_start_s": raw.stage_start_s, "ignored_keys": raw.ignored_keys}
     series = build_series(raw, p, j)
     lo, hi = m["jerk_window_s"]
