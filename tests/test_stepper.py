@@ -134,8 +134,9 @@ def test_a_newton_failure_stops_the_run_instead_of_a_silent_step_cut(monkeypatch
 
 
 # A hard B1 release: a point of the sensitivity study's Morris design (at the 4th fit) whose
-# release step needs more than Exudyn's default of 25 Newton iterations (7 of the 1,576 runs did;
-# with 25 they stopped with the named failure, with the default 200 all converge).
+# release step needs more than Exudyn's default of 25 Newton iterations (7 of the 1,576 runs did
+# and stopped with the named failure; with the default 200 six converge, the seventh needs the
+# solver retry).
 HARD_RELEASE = {"operating_point.name": "G", "control.compensation": True, "engine.ert_ratio": 0.6,
                 "engine.coolant_temp_C": 85.0, "engine.initial_crank_angle_deg": 290 / 3,
                 "engine.manifold_pressure_kPa": 60.0, "engine.ivc_deg": 50.0, "control.scurve_a": 19.57433820584432,

@@ -107,8 +107,8 @@ SCHEMA: dict[str, Field] = {
     "solver.newton_jacobian_every_step": F(False, bool,
                                            doc="renew the Newton Jacobian at every step (the tune "
                                                "reference's tight solve; slower)"),
-    # Exudyn's default of 25 is too few at a hard B1 release (compensation on, fast S-curve,
-    # low ERT: 26-40 iterations in one step); a step that needs more is cut by Exudyn, which the
+    # Exudyn's default of 25 is too few at a hard B1 release (7 of the 1,576 sensitivity runs at
+    # the 4th fit; 60 were not always enough); a step that needs more is cut by Exudyn, which the
     # fixed-step model refuses (SimulationError). More allowed iterations cost nothing elsewhere.
     "solver.newton_max_iterations": F(200.0, float, 1.0, 1000.0,
                                       doc="implicit solvers' Newton iterations allowed per step"),

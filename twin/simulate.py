@@ -116,6 +116,7 @@ def ecu_config(sc: Scenario, p: parameters.PlantParams, ring_demand_Nm: float, i
     )
 
 
+NEWTON_FAILURE = "solver did not converge"     # how a failed step's SimulationError begins (simulate retries it)
 ECU_KEYS = ("stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "alpha_e_des", "t_eng_used", "alpha_e_meas")
 ELEC_KEYS = ("P_bus_W", "P_mg1_W", "P_mg2_W", "u_dc_V", "i_batt_A", "soc_pct")
 _VEL = exu.OutputVariableType.Coordinates_t
@@ -542,7 +543,7 @@ class Simulation:
                 # Exudyn's adaptive step cut a step (its Newton solve failed) and retries it: the
                 # ECU clock, the engine step and the output grid assume the fixed step, so stop
                 t0 = state["t"] - self.h
-                state["stop"] = (f"solver did not converge in the step from t = {t0:.4f} s (Newton failed; "
+                state["stop"] = (f"{NEWTON_FAILURE} in the step from t = {t0:.4f} s (Newton failed; "
                                  f"the solver cut the step to {t - t0:.3g} s, which the fixed-step model "
                                  f"cannot follow): try a smaller solver.step_s")
                 return False
@@ -677,9 +678,6 @@ def _one_run_rows(t: np.ndarray, dt: float) -> np.ndarray:
         x = t / dt
         keep[:-1] &= np.abs(x[:-1] - np.round(x[:-1])) < 1e-6
     return keep
-
-
-NEWTON_FAILURE = "solver did not converge"
 
 
 def retry_settings(sc: Scenario) -> list[dict]:
