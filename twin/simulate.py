@@ -337,7 +337,7 @@ class Simulation:
         if stop not in (None, "done"):
             self._fail(stop)
         if not ok and stop is None:
-            self._fail(f"solver did not converge at t = {state['t']:.4f} s")
+            self._fail(f"{NEWTON_FAILURE} at t = {state['t']:.4f} s")
         self._steps_done = int(round(solver.it.currentTime / self.h)) if stop == "done" else k
 
     def _set_call_end(self, k: int, last: bool) -> None:
