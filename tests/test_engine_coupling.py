@@ -111,8 +111,10 @@ def test_implicit_coupling_equals_the_explicit_one_as_h_goes_to_0(fine):
     e_fine, _ = compare(ref, run(5e-5, **OLD))
     e_new, _ = compare(ref, run(1e-3))
     e_old, _ = compare(ref, run(1e-3, **OLD))
-    assert e_new["speed"] < 0.8 * e_old["speed"]         # 4th fit: 0.62 % against 0.93 %
-    assert e_new["speed"] > 2 * e_fine["speed"]          # still the coarse step's own error, not zero
+    assert e_new["speed"] < 0.8 * e_old["speed"]         # 5th fit: 0.46 % against 0.88 %
+    # still the coarse step's own error, not zero. On j_max: the speed traces have a ~0.4 % floor
+    # from washer stick-slip switches moved by a step (5th fit: even h = 1e-4 differs by 0.58 %)
+    assert e_new["j_max"] > 2 * e_fine["j_max"]          # 5th fit: 0.36 % against 0.011 %
 
 
 @pytest.mark.parametrize("h", [2.5e-4, 5e-4])

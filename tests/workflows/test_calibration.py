@@ -92,12 +92,21 @@ def test_ordering_violation():
                                                 "extreme": "min"}) == 0.0
     assert calibration.ordering_violation(ach, {"run": "A", "among": among, "metric": "t_start",
                                                 "extreme": "min"}) == pytest.approx(0.3 / 0.9)
+    # a margin asks the extreme to lead: E (0.6 s) beats B (0.7 s) by 14 %, not by 20 %
+    assert calibration.ordering_violation(ach, {"run": "E", "among": among, "metric": "t_start",
+                                                "extreme": "min"}, 0.2) == pytest.approx((0.6 - 0.56) / 0.6)
+    assert calibration.ordering_violation(ach, {"run": "A", "among": among, "metric": "j_max",
+                                                "extreme": "max"}, 0.2) == 0.0
     ach["B"]["j_max"] = None
     assert calibration.ordering_violation(ach, {"run": "A", "among": among, "metric": "j_max",
                                                 "extreme": "max"}) == 1.0
     r = calibration.residuals(ach, {"A": {"j_max": 200.0}},
                               {"orderings": [{"run": "E", "among": ["A", "E"], "metric": "j_max", "extreme": "min"}]})
     assert r == [0.0, 0.0]
+    r = calibration.residuals(ach, {"A": {"j_max": 200.0}},
+                              {"orderings": [{"run": "A", "among": ["A", "E"], "metric": "t_start", "extreme": "min"}],
+                               "ordering_weight": 5.0})
+    assert r == [pytest.approx(5.0 * 0.3 / 0.9), 0.0]
 
 
 def test_robust_cost():

@@ -42,7 +42,10 @@ def residuals(achieved: dict, targets: dict, constraints: dict | None = None) ->
     or never started counts as an error of 1 (100 %) on each of its metrics. Constraints add
     one-sided penalties: ``min_engine_accel_at_ignition_rad_s2`` keeps the calibrated start
     from being marginal (an engine creeping up to its ignition speed makes t_start hinge on
-    round-off), on the targets named in ``constraint_targets`` (default: all)."""
+    round-off), on the targets named in ``constraint_targets`` (default: all). Each published
+    ordering adds ``ordering_weight`` (default 1) times its violation with ``ordering_margin``
+    (default 0; e.g. 0.01 asks the extreme to lead the best other run by 1 %, so the fit does not
+    settle on a tie that round-off or the next data change flips)."""
     r = []
     constraints = constraints or {}
     a_min = constraints.get("min_engine_accel_at_ignition_rad_s2")
@@ -50,8 +53,10 @@ def residuals(achieved: dict, targets: dict, constraints: dict | None = None) ->
         for name in constraints.get("constraint_targets", list(targets)):
             a = achieved.get(name, {}).get("engine_accel_at_ignition_rad_s2")
             r.append(1.0 if a is None else max(0.0, (a_min - a) / a_min))
+    weight = constraints.get("ordering_weight", 1.0)
+    margin = constraints.get("ordering_margin", 0.0)
     for o in constraints.get("orderings", ()):
-        r.append(ordering_violation(achieved, o))
+        r.append(weight * ordering_violation(achieved, o, margin))
     for name, tgt in targets.items():
         got = achieved.get(name, {})
         for metric in ("j_max", "t_start"):
@@ -62,18 +67,19 @@ def residuals(achieved: dict, targets: dict, constraints: dict | None = None) ->
     return r
 
 
-def ordering_violation(achieved: dict, o: dict) -> float:
+def ordering_violation(achieved: dict, o: dict, margin: float = 0.0) -> float:
     """One-sided relative violation of an ordering the study publishes ("A has the largest jerk
     of A-I"): ``o = {run, among, metric, extreme = "max" | "min"}``. 0 when ``run`` holds the
-    extreme of ``metric`` over ``among``; else how far the best other run lies beyond it,
-    relative to the run's own value (1 when a value is missing)."""
+    extreme of ``metric`` over ``among`` by at least the relative ``margin`` (0: a tie is enough);
+    else how far the best other run, moved by the margin, lies beyond it, relative to the run's
+    own value (1 when a value is missing)."""
     v = achieved.get(o["run"], {}).get(o["metric"])
     others = [achieved.get(n, {}).get(o["metric"]) for n in o["among"] if n != o["run"]]
     if v is None or not v or any(x is None for x in others):
         return 1.0
     if o["extreme"] == "max":
-        return max(0.0, (max(others) - v) / abs(v))
-    return max(0.0, (v - min(others)) / abs(v))
+        return max(0.0, (max(others) * (1.0 + margin) - v) / abs(v))
+    return max(0.0, (v - min(others) * (1.0 - margin)) / abs(v))
 
 
 LOSSES = ("linear", "soft_l1", "huber", "cauchy")
