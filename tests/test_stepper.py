@@ -198,6 +198,11 @@ def test_retries_that_fail_too_end_in_one_named_error(monkeypatch):
     with pytest.raises(SimulationError, match=r"t = 0\.1570 s .*retries with full Newton and with h = 0\.00025 s failed too"):
         api.run("scenarios/baseline.toml", {"engine.model": "mean"})
     assert calls == [(True, 5e-4), (False, 5e-4), (False, 2.5e-4)]
+    calls.clear()                    # at the smallest allowed step there is no half step to try
+    with pytest.raises(SimulationError, match=r"retries with full Newton failed too"):
+        api.run("scenarios/baseline.toml", {"engine.model": "mean", "solver.step_s": 1e-5,
+                                            "output.sample_time_s": 5e-4})
+    assert calls == [(True, 1e-5), (False, 1e-5)]
 
 
 def test_full_newton_reaches_the_modified_newton_solution():

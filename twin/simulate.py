@@ -28,7 +28,7 @@ from . import linear, parameters
 from .errors import ScenarioError, SimulationError
 from .plant import ExudynPlant
 from .sample_kernel import LOG_KEYS, MEASURED, SampleChain
-from .scenario import Scenario, condition_point
+from .scenario import SCHEMA, Scenario, condition_point
 
 RPM = 2.0 * math.pi / 60.0
 SOLVERS = {
@@ -683,9 +683,13 @@ def _one_run_rows(t: np.ndarray, dt: float) -> np.ndarray:
 def retry_settings(sc: Scenario) -> list[dict]:
     """The solver settings a start whose Newton solve failed is run again with, in order: full
     Newton (a fresh Jacobian every iteration: modified Newton's kept Jacobian can fail at the B1
-    release's stick-slip switch), then full Newton at half the step."""
-    return [{"solver.newton_modified": False},
-            {"solver.newton_modified": False, "solver.step_s": sc["solver.step_s"] / 2}]
+    release's stick-slip switch), then full Newton at half the step -- unless half the step falls
+    below the scenario's smallest allowed ``solver.step_s``."""
+    fixes = [{"solver.newton_modified": False}]
+    half = sc["solver.step_s"] / 2
+    if half >= SCHEMA["solver.step_s"].lo:
+        fixes.append({"solver.newton_modified": False, "solver.step_s": half})
+    return fixes
 
 
 def _simulate_once(sc: Scenario, progress, full_record: bool) -> RawRun:
@@ -715,5 +719,6 @@ def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
             continue
         raw.scenario, raw.retry = sc_fix, {"after": first, "with": fix}
         return raw
-    raise SimulationError(f"{first}; the retries with full Newton and with h = {sc['solver.step_s'] / 2:g} s "
-                          f"failed too")
+    tried = " and with ".join(("full Newton" if "solver.step_s" not in fix else f"h = {fix['solver.step_s']:g} s")
+                         for fix in retry_settings(sc))
+    raise SimulationError(f"{first}; the retries with {tried} failed too")
