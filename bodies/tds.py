@@ -48,6 +48,13 @@ def elastic_torque_Nm(q_rad, p: dict):
     return np.sign(q) * t
 
 
+def twist_peak_and_stop_margin_rad(q_rad, p: dict) -> tuple[float, float]:
+    """(largest |twist| [rad] of a twist trace, stop margin [rad]): the margin is the stop angle
+    less that peak, negative when the damper went into its end stop by that much."""
+    peak = float(np.max(np.abs(np.asarray(q_rad, dtype=float))))
+    return peak, p["qs"] - peak
+
+
 def elastic_energy_J(q_rad, p: dict):
     """Potential energy of the elastic curve, integral of elastic_torque_Nm dq [J]."""
     a = np.abs(np.asarray(q_rad, dtype=float))

@@ -65,6 +65,15 @@ def test_tds_curve_values():
     assert tds.elastic_energy_J(qq[-1], TDS) == pytest.approx(np.trapezoid(tds.elastic_torque_Nm(qq, TDS), qq), rel=1e-6)
 
 
+def test_twist_peak_and_stop_margin():
+    qs = TDS["qs"]
+    q = np.array([0.0, 0.5 * qs, -0.8 * qs, 0.3 * qs])
+    peak, margin = tds.twist_peak_and_stop_margin_rad(q, TDS)
+    assert peak == pytest.approx(0.8 * qs) and margin == pytest.approx(0.2 * qs)
+    peak, margin = tds.twist_peak_and_stop_margin_rad(np.append(q, -1.1 * qs), TDS)
+    assert margin == pytest.approx(-0.1 * qs)           # negative: into the end stop by 0.1 qs
+
+
 def test_tds_exudyn_follows_curve_and_hysteresis():
     """Crank held by a stiff spring to ground; a slow torque cycle on the carrier side.
     Quasi-statically the applied torque equals the TDS torque: on loading it lies T_h above

@@ -39,6 +39,21 @@ def test_crank_runs_forward_and_ignites_at_ignition_speed(baseline_result):
     assert np.all(np.abs(w_e[t < m["t0"]]) < 1.0)                 # held still before cranking
 
 
+def test_damper_swing_metrics(baseline_result):
+    """tds_twist_peak_deg is the largest |twist| in the jerk window and, with tds_stop_margin_deg,
+    adds up to the run's stop angle. The crank is accelerated through the damper, at hundreds of
+    rad/s² against its compression, so the swing goes well past the soft first stage (3°)."""
+    from twin import parameters
+    s, m = baseline_result.series, baseline_result.metrics
+    lo, hi = m["jerk_window_s"]
+    w = (s["t_s"] >= lo) & (s["t_s"] <= hi)
+    assert m["tds_twist_peak_deg"] == pytest.approx(math.degrees(np.max(np.abs(s["tds_twist_rad"][w]))))
+    qs = parameters.build(baseline_result.scenario).tds["qs"]
+    assert m["tds_twist_peak_deg"] + m["tds_stop_margin_deg"] == pytest.approx(math.degrees(qs))
+    assert m["tds_twist_peak_deg"] > 2 * 3.0
+    assert "damper        twist peak" in baseline_result.summary()
+
+
 def test_motor_torques_stay_in_envelope(baseline_result):
     s = baseline_result.series
     assert np.max(np.abs(s["T_mg1_Nm"])) <= 96.0 * (1 + 1e-5)      # PMSM equations give 96.00002

@@ -8,10 +8,13 @@
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from bodies import tds
 
 from . import metrics, parameters
 from .result import Result, build_series
@@ -53,6 +56,12 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
     w = (series["t_s"] >= lo) & (series["t_s"] <= hi)
     # the TI shaft torque: what a bench's torque flange between ring side and dyno measures
     m["ti_torque_ptp_Nm"] = float(np.ptp(series["T_ti_shaft_Nm"][w])) if w.any() else None
+    # how far the damper swung in the same window, and how close that came to its end stop
+    # (the slow cranks' jerk hinges on whether the swing reaches the stop: docs/diagnosis.md)
+    peak, margin = tds.twist_peak_and_stop_margin_rad(series["tds_twist_rad"][w], p.tds) if w.any() \
+        else (None, None)
+    m["tds_twist_peak_deg"] = None if peak is None else math.degrees(peak)
+    m["tds_stop_margin_deg"] = None if margin is None else math.degrees(margin)
     return Result(scenario=sc, metrics=m, series=series, ecu_log=raw.ecu_log, info=info)
 
 

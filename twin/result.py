@@ -69,6 +69,10 @@ class Result:
             f"t_start       {fmt(m['t_start'], '.3f')} s   (t0 = {fmt(m['t0'], '.3f')} s, tf = {fmt(m['tf'], '.3f')} s)",
             f"sim / wall    {m['sim_time_s']:.3f} s / {m['wall_s']:.3f} s   (real-time factor {m['real_time_factor']:.1f})",
         ]
+        if m.get("tds_twist_peak_deg") is not None:
+            margin = m["tds_stop_margin_deg"]
+            where = f"{margin:.1f}° short of its end stop" if margin > 0 else f"{-margin:.1f}° into its end stop"
+            lines.append(f"damper        twist peak {m['tds_twist_peak_deg']:.1f}° ({where})")
         if m.get("solver_retry"):
             fix = ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {str(v).lower()}"
                             for k, v in m["solver_retry"]["with"].items())
