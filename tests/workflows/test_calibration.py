@@ -109,6 +109,16 @@ def test_ordering_violation():
     assert r == [pytest.approx(5.0 * 0.3 / 0.9), 0.0]
 
 
+@pytest.mark.parametrize("bad, needle", [({"ordering_marign": 0.01}, "unknown key 'ordering_marign'"),
+                                         ({"ordering_margin": -0.1}, "ordering_margin"),
+                                         ({"ordering_weight": 0.0}, "ordering_weight")])
+def test_bad_constraints_are_named(bad, needle):
+    from twin.errors import ScenarioError
+    with pytest.raises(ScenarioError, match=needle):
+        calibration.check_constraints(bad)
+    calibration.check_constraints({"ordering_margin": 0.01, "ordering_weight": 5.0, "orderings": []})
+
+
 def test_robust_cost():
     """linear = sum of squares; soft_l1 ~ squares for small residuals, ~ 2·f·|r| for large ones."""
     r = [0.01, -0.02, 0.5]

@@ -82,6 +82,23 @@ def ordering_violation(achieved: dict, o: dict, margin: float = 0.0) -> float:
     return max(0.0, (v - min(others) * (1.0 - margin)) / abs(v))
 
 
+CONSTRAINT_KEYS = ("min_engine_accel_at_ignition_rad_s2", "constraint_targets", "orderings",
+                   "ordering_margin", "ordering_weight")
+
+
+def check_constraints(constraints: dict) -> None:
+    """A one-line ScenarioError naming the first unknown or out-of-range key of [constraints]."""
+    for k in constraints:
+        if k not in CONSTRAINT_KEYS:
+            raise ScenarioError(f"calibration: [constraints] unknown key {k!r} (known: {', '.join(CONSTRAINT_KEYS)})")
+    m = constraints.get("ordering_margin", 0.0)
+    if not (isinstance(m, (int, float)) and 0.0 <= m < 0.5):
+        raise ScenarioError(f"calibration: [constraints] ordering_margin = {m!r}: need a fraction in [0, 0.5)")
+    w = constraints.get("ordering_weight", 1.0)
+    if not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0.0):
+        raise ScenarioError(f"calibration: [constraints] ordering_weight = {w!r}: need a number > 0")
+
+
 LOSSES = ("linear", "soft_l1", "huber", "cauchy")
 
 
@@ -220,6 +237,7 @@ def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start
         fit = sp.get("fit", {})
         loss, f_scale = str(fit.get("loss", "linear")), float(fit.get("f_scale", 1.0))
         robust_cost([0.0], loss, f_scale)                # names a bad loss before any run
+        check_constraints(sp.get("constraints", {}))     # and a bad constraint
         obj = Objective(names, lo, hi, targets, pool, log, sp.get("constraints"), history, loss, f_scale)
         if finish_from is not None:
             return _finish_record(path, sp, obj, _read_history(finish_from, names), fd_step, t0, write, log,
