@@ -92,8 +92,7 @@ class MeanEngine:
                 "band_rad_s": float(self._band)}
 
     def _motoring(self, w: float) -> float:
-        a0, a1, a2 = self._coef
-        return -(a0 + a1 * abs(w) + a2 * w * w) * math.tanh(w / self._band)
+        return motoring_torque_Nm(w, self._coef, self._band)
 
     def fire(self, torque_demand_Nm: float, t_s: float | None = None) -> None:
         """Ignite at t_s (default: the time of the last torque evaluation)."""

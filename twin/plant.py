@@ -436,6 +436,7 @@ class ExudynPlant:
         ripple, var_set = self.engine_ripple, exu.symbolic.variables.Set
         pre = ripple.prefix
         k_t0, k_h, k_T0, k_T1 = pre + "t0", pre + "h", pre + "T0", pre + "T1"
+
         def update_ripple(t: float, h: float, w_e: float) -> float:
             th = get_node(n, _POS)
             t_start = self._engine_t_end

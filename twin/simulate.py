@@ -709,7 +709,8 @@ def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
         if not (sc["solver.retry"] and str(exc).startswith(NEWTON_FAILURE)):
             raise
         first = str(exc)
-    for fix in retry_settings(sc):
+    fixes = retry_settings(sc)
+    for fix in fixes:
         sc_fix = sc.with_overrides(fix)
         try:
             raw = _simulate_once(sc_fix, progress, full_record)
@@ -720,5 +721,5 @@ def simulate(sc: Scenario, progress=None, full_record: bool = False) -> RawRun:
         raw.scenario, raw.retry = sc_fix, {"after": first, "with": fix}
         return raw
     tried = " and with ".join(("full Newton" if "solver.step_s" not in fix else f"h = {fix['solver.step_s']:g} s")
-                         for fix in retry_settings(sc))
+                         for fix in fixes)
     raise SimulationError(f"{first}; the retries with {tried} failed too")

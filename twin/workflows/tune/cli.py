@@ -33,9 +33,9 @@ def add_subcommand(sub) -> None:
                    help="vehicle-acceleration trace error, relative (default: reported, not checked - the raw "
                         "acceleration carries kHz mesh vibration that explicit integrators do not damp)")
     t.add_argument("--ladder", choices=sorted(LADDERS), default="default", help="ladder of settings (default: default)")
-    t.add_argument("--ref-step", type=float, default=REFERENCE_STEP_S, metavar="S", help="reference step (1e-5)")
+    t.add_argument("--ref-step", type=float, default=REFERENCE_STEP_S, metavar="S", help=f"reference step ({REFERENCE_STEP_S:g})")
     t.add_argument("--ref-integrator", default=REFERENCE_INTEGRATOR, choices=INTEGRATOR_ORDER,
-                   help="reference integrator (generalized_alpha)")
+                   help=f"reference integrator ({REFERENCE_INTEGRATOR})")
     t.add_argument("--repeat", type=int, default=3, metavar="N",
                    help="runs per setting for the wall time (min taken, in passes over the ladder; only settings "
                         "faster than 0.6 s are repeated; default 3)")

@@ -34,7 +34,7 @@ QUICK_STEPS = (1e-4, 5e-4, 1e-3)
 #: mean 0.000 / 0.001 / 0.000 %. Cost 1-3 s per reference run.
 REFERENCE_INTEGRATOR = "rk44"
 REFERENCE_STEP_S = 1e-5
-#: the Newton solve of an implicit reference (--ref-integrator generalized_alpha) (implicit integrators): converged tightly, the Jacobian renewed
+#: the Newton solve of an implicit reference (--ref-integrator generalized_alpha): converged tightly, the Jacobian renewed
 #: every step. With the run defaults' loose solve (relative tolerance 1e-5, the first Jacobian kept)
 #: the 2e-5 reference itself stopped short: the mean engine's TDS stick-slip at 0.41 s took another
 #: course (jerk trace 8 % off, j_max 0.5 %) than the converged solution, which RK44 at 2e-5 and
