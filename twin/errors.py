@@ -11,3 +11,7 @@ class ScenarioError(HevtwinError, ValueError):
 
 class SimulationError(HevtwinError, RuntimeError):
     """The run failed (diverged, non-finite state): the message names time and quantity."""
+
+
+class OutputError(HevtwinError, OSError):
+    """An output place is unusable or would lose a user's file: the message names the path."""

@@ -2,18 +2,16 @@
 
 A result folder holds everything needed to rerun it exactly:
 ``scenario.toml`` (fully resolved), ``versions.json``, ``metrics.json``,
-``timeseries.csv`` and ``start.png``. It is written to a temporary folder
-and renamed into place at the end, so a failure never leaves half a folder.
+``timeseries.csv``, ``start.png`` and ``electrical.png``. Each file is written
+beside its name and renamed over it (twin/outdir.py), so a failure never leaves a
+half-written file, and no file hevtwin did not write is touched.
 """
 from __future__ import annotations
 
 import json
 import math
-import os
 import platform
-import shutil
 import subprocess
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -106,27 +104,27 @@ class Result:
         return plot_electrical(self, path)
 
     # --- persistence ---
-    def save(self, out_dir: str | Path) -> Path:
-        out_dir = Path(out_dir)
-        out_dir.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-        try:
-            (tmp / "scenario.toml").write_text(self.scenario.to_toml())
-            (tmp / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
-            (tmp / "metrics.json").write_text(json.dumps(_jsonable(self.metrics), indent=2) + "\n")
-            names = list(self.series)
-            data = np.column_stack([self.series[n] for n in names])
-            np.savetxt(tmp / "timeseries.csv", data, delimiter=",", header=",".join(names), comments="",
-                       fmt="%.9g")
-            self.plot(tmp / "start.png")
-            self.plot_electrical(tmp / "electrical.png")
-            if out_dir.exists():
-                shutil.rmtree(out_dir)
-            os.replace(tmp, out_dir)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        return out_dir
+    #: the files a results folder holds (save writes exactly these)
+    FILES = ("scenario.toml", "versions.json", "metrics.json", "timeseries.csv", "start.png", "electrical.png")
+
+    def save(self, out_dir: str | Path, force: bool = False) -> Path:
+        """Write the results folder (checked as twin.outdir.claim checks it: a folder holding files
+        hevtwin did not write is refused unless ``force``). Each file is written beside its name
+        and renamed over it; no other file is touched."""
+        from . import outdir
+        folder = outdir.claim(out_dir, force=force, names=self.FILES)
+        names = list(self.series)
+        data = np.column_stack([self.series[n] for n in names])
+        outdir.write_text(folder / "scenario.toml", self.scenario.to_toml())
+        outdir.write_text(folder / "versions.json", json.dumps(versions(), indent=2) + "\n")
+        outdir.write_text(folder / "metrics.json", json.dumps(_jsonable(self.metrics), indent=2) + "\n")
+        with outdir.replacing(folder / "timeseries.csv") as tmp:
+            np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+        with outdir.replacing(folder / "start.png") as tmp:
+            self.plot(tmp)
+        with outdir.replacing(folder / "electrical.png") as tmp:
+            self.plot_electrical(tmp)
+        return folder
 
 
 def jsonable(obj):

@@ -209,9 +209,11 @@ def _check_data_override(key: str, value: Any) -> Any:
 class Scenario:
     """A validated, fully resolved scenario (every schema key present)."""
 
-    def __init__(self, values: dict[str, Any], source: str = "<dict>"):
+    def __init__(self, values: dict[str, Any], source: str = "<dict>", overrides: dict[str, Any] | None = None):
         self.source = source
         self.values = values
+        #: the keys set on top of the source file (--set, a study's values): for titles, not the hash
+        self.overrides = dict(overrides or {})
 
     # --- construction ---
     @classmethod
@@ -227,20 +229,20 @@ class Scenario:
     @classmethod
     def from_file(cls, path: str | Path) -> "Scenario":
         path = Path(path)
-        if not path.is_file():
-            raise ScenarioError(f"scenario file not found: {path}")
-        try:
-            with path.open("rb") as fh:
-                tree = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
-        return cls.from_dict(tree, str(path))
+        return cls.from_dict(read_toml(path, "scenario"), str(path))
 
     def with_overrides(self, overrides: dict[str, Any]) -> "Scenario":
         values = dict(self.values)
         for key, value in overrides.items():
             values[key] = validate_key(key, value)
-        return Scenario(values, self.source)
+        return Scenario(values, self.source, {**self.overrides, **{k: values[k] for k in overrides}})
+
+    def label(self) -> str:
+        """What ran, in one line: ``baseline + operating_point.name=A, control.compensation=true``."""
+        name = Path(self.source).stem if self.source and not self.source.startswith("<") else self.source
+        if not self.overrides:
+            return name
+        return name + " + " + ", ".join(f"{k}={_toml_value_text(v)}" for k, v in self.overrides.items())
 
     # --- access ---
     def __getitem__(self, key: str) -> Any:
@@ -322,6 +324,34 @@ def validate_key(key: str, value: Any) -> Any:
     if isinstance(value, str) and value.lower() == "none" and SCHEMA[key].default is OPTIONAL:
         return OPTIONAL
     return _check_value(key, value, SCHEMA[key])
+
+
+def _toml_value_text(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def read_toml(path: str | Path, what: str = "scenario") -> dict:
+    """The TOML tree of a scenario or spec file; a one-line ScenarioError when it is missing, a
+    folder, unreadable, not UTF-8 text, or not valid TOML."""
+    path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"{what} file {path}: is a folder, not a TOML file")
+    if not path.is_file():
+        raise ScenarioError(f"{what} file not found: {path}")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{what} file {path}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{what} file {path}: not a text file (byte {exc.start} is not UTF-8)") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML ({' '.join(str(exc).split())})") from None
 
 
 def parse_override(text: str) -> tuple[str, Any]:

@@ -195,4 +195,5 @@ def test_a_folder_in_use_stops_both_commands(tmp_path):
                  "sens.toml")
     with pytest.raises(HevtwinError, match="in use by another study"):
         run_sensitivity(sens, out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
-    assert sorted(p.name for p in out.iterdir()) == [".study.lock"]
+    from twin.outdir import MANIFEST
+    assert sorted(p.name for p in out.iterdir() if p.name != MANIFEST) == [".study.lock"]

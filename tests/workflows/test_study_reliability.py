@@ -198,7 +198,9 @@ def test_resume_on_a_truncated_and_corrupted_table_keeps_every_complete_row(tmp_
 
 def test_resume_on_a_table_cut_inside_its_header_reruns_everything(tmp_path):
     study, out = sweep_study(tmp_path, [85], end_time_s=0.3), tmp_path / "out"
-    out.mkdir()
+    from twin import outdir
+    outdir.claim(out)                            # a hevtwin folder whose table was cut inside the header
+    outdir.adopt(out / "results.csv")
     (out / "results.csv").write_text("run,study,fac")
     log = io.StringIO()
     summary = run_study(study, out=out, workers=1, resume=True, progress=log, report=False)

@@ -20,7 +20,7 @@ def cmd_calibrate(args) -> int:
         print(f"  {k:<24} error {100 * e:+6.2f} %")
     if not args.dry_run:
         print(f"written to {CALIBRATION_FILE}")
-        md = Path("docs") / "calibration.md"
+        md = CALIBRATION_FILE.parents[2] / "docs" / "calibration.md"    # the checkout's record, not ./docs
         if md.parent.is_dir():
             md.write_text(calibration_report(rec, out["values"], identifiability_markdown(rec)))
             print(f"record and identifiability table: {md}")

@@ -1,6 +1,8 @@
 """Package the slave class and a resolved scenario into an FMU with pythonfmu's builder."""
 from __future__ import annotations
 
+import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -25,9 +27,8 @@ def build_fmu(sc: Scenario, out: str | Path = "hevtwin.fmu") -> Path:
     """Write the FMU for scenario ``sc`` to ``out``; returns its path."""
     from pythonfmu import FmuBuilder
     from .slave import SCENARIO_RESOURCE
-    out = Path(out).resolve()
-    if out.suffix != ".fmu":
-        out = out.with_suffix(".fmu")
+    from twin.outdir import check_output_file
+    out = check_output_file(out, ".fmu")           # never over a file hevtwin did not build
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="hevtwin_fmu_") as tmp:
         src = Path(tmp) / "src"
@@ -37,7 +38,13 @@ def build_fmu(sc: Scenario, out: str | Path = "hevtwin.fmu") -> Path:
         res = Path(tmp) / SCENARIO_RESOURCE
         res.write_text(sc.to_toml())
         try:
-            FmuBuilder.build_FMU(script, dest=out, project_files=[res])
+            built = FmuBuilder.build_FMU(script, dest=Path(tmp) / out.name, project_files=[res])
+            staged = out.with_name(f".{out.name}.{os.getpid()}.part")     # same folder: the rename is atomic
+            try:
+                shutil.copyfile(built, staged)
+                os.replace(staged, out)
+            finally:
+                staged.unlink(missing_ok=True)
         finally:          # the builder imports the script from its folder: leave no trace of it
             sys.modules.pop(MODULE, None)
             while str(src) in sys.path:

@@ -47,13 +47,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from twin import outdir
 from twin.errors import HevtwinError
-from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_factors, positive_int, read_spec,
+from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_factors, option_int, positive_int, read_spec,
                                           section, string_list)
-from twin.workflows.study.study import (POINT_KEY, TABLE, Progress, Run, execute_runs, finished_cells,
+from twin.workflows.study.study import (POINT_KEY, TABLE, Progress, Run, claim_out, execute_runs, finished_cells,
                                        folder_locked, make_run, read_table)
 
-from .trials import OPTIMUM, STORAGE, choose_optimum, result
+from .trials import BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, STORAGE, TRIALS_TABLE, choose_optimum, result
 
 SPEC_KEYS = ("name", "title", "description", "base", "fixed", "points", "mode", "t_start_max", "trials", "batch",
              "sampler", "seed", "variables", "uncertain", "robust", "compare")
@@ -139,8 +140,8 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
     for name, ov in cmp.items():
         for k, v in ov.items():
             _check(path, f"compare.{name}", k, v)
-    trials = trials if trials is not None else positive_int(path, tree, "top level", "trials", 192)
-    batch = batch if batch is not None else positive_int(path, tree, "top level", "batch", 16)
+    trials = option_int("--trials", trials) or positive_int(path, tree, "top level", "trials", 192)
+    batch = option_int("--batch", batch) or positive_int(path, tree, "top level", "batch", 16)
     name = str(tree.get("name", path.stem))
     return OptimizeSpec(name, str(tree.get("title", name)), str(tree.get("description", "")), path, base, fixed,
                         points, mode, None if bound is None else float(bound), trials, batch, sampler,
@@ -343,14 +344,15 @@ def default_out(spec_path: str | Path) -> Path:
 def run_optimize(path: str | Path, out: str | Path | None = None, workers: int | None = None,
                  scheduler: str | None = None, resume: bool = False, overrides: dict[str, Any] | None = None,
                  trials: int | None = None, batch: int | None = None, storage: str | None = None,
-                 evaluator: str | None = None, progress: TextIO | None = None) -> OptimizeSummary:
+                 evaluator: str | None = None, progress: TextIO | None = None,
+                 force: bool = False) -> OptimizeSummary:
     """Search, compare with the [compare] settings, and write the folder."""
     t_wall = time.perf_counter()
     if workers is not None and workers < 1:
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
     spec = load_spec(path, overrides, trials, batch)
-    out = Path(out) if out is not None else default_out(path)
-    out.mkdir(parents=True, exist_ok=True)
+    out = claim_out(out if out is not None else default_out(path), force,
+                    (TABLE, STORAGE, TRIALS_TABLE, COMPARE_TABLE, BEST_SCENARIO, "report.md", "report.html"))
     with folder_locked(out, progress):        # one search per output folder (--storage: one folder per worker)
         return _search(spec, out, workers, scheduler, resume, storage, evaluator, progress, t_wall)
 
@@ -359,6 +361,8 @@ def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, sto
             evaluator: str | None, progress: TextIO | None, t_wall: float) -> OptimizeSummary:
     from .report import write_outputs
     shared = storage is not None
+    if not shared:
+        outdir.adopt(out / STORAGE)           # the search's own database (replaced unless --resume)
     storage = storage or f"sqlite:///{(out / STORAGE).resolve()}"
     study = make_study(spec, storage, fresh=not (resume or shared))
     if resume:

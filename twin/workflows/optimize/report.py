@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from twin import outdir  # noqa: E402
 from twin.workflows.study.report import Doc  # noqa: E402
 
 from .trials import (BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, TRIALS_TABLE, completed, feasible,  # noqa: E402
@@ -53,7 +54,7 @@ def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
     ax.set_title(f"{spec.title}{robust}", fontsize=10)
     ax.legend(fontsize=7.5, loc="best")
     ax.grid(alpha=0.3)
-    fig.savefig(path, dpi=110)
+    outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -64,7 +65,7 @@ def write_best(path: Path, spec, best, values: tuple[float, float]) -> None:
             f"t_start {values[1]:.4f} s" + (f" (bound {spec.t_start_max:g} s)" if spec.t_start_max else "") + ".\n"
             "# Settings: " + ", ".join(f"{k} = {v!r}" for k, v in best.params.items()) + "\n"
             f"# Runs at point {sc['operating_point.name']}; set operating_point.name for another.\n")
-    path.write_text(head + sc.to_toml(), encoding="utf-8")
+    outdir.write_text(path, head + sc.to_toml())
 
 
 def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
@@ -75,7 +76,7 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
     pareto_figure(out / FIG, spec, study, refs, end)
     names = list(refs)
     pp = {n: refs[n].per_point(end) for n in names}
-    with (out / COMPARE_TABLE).open("w", newline="", encoding="utf-8") as fh:
+    with outdir.replacing(out / COMPARE_TABLE) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["point", *(f"{n} {q}" for n in names for q in ("j_max", "t_start"))])
         for p in [*spec.points, "worst"]:
@@ -127,8 +128,8 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
         doc.h(2, "Failed trials")
         doc.table(["trial", "error"], [[str(t.number), result(t).get("error", "")] for t in failed[:30]])
     path = out / "report.md"
-    path.write_text(doc.markdown(), encoding="utf-8")
-    (out / "report.html").write_text(doc.html(spec.title), encoding="utf-8")
+    outdir.write_text(path, doc.markdown())
+    outdir.write_text(out / "report.html", doc.html(spec.title))
     return path
 
 

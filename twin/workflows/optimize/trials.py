@@ -5,6 +5,8 @@ import csv
 import json
 from pathlib import Path
 
+from twin import outdir
+
 TRIALS_TABLE, COMPARE_TABLE, BEST_SCENARIO, STORAGE = "trials.csv", "points.csv", "best.toml", "optuna.db"
 OPTIMUM = "optimum"
 
@@ -50,7 +52,7 @@ def choose_optimum(study, spec):
 def write_trials(path: Path, study, spec) -> None:
     keys = [f.key for f in spec.variables]
     front = {t.number for t in pareto_front(study, spec)}
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with outdir.replacing(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["trial", "state", "j_max_worst", "t_start_worst", "feasible", "pareto", "worst_point", *keys,
                     "error", "per_point"])

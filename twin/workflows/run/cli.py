@@ -21,16 +21,18 @@ def _progress_printer():
 
 def cmd_run(args) -> int:
     from twin import api
-    from twin.result import _jsonable
+    from twin.outdir import claim
+    from twin.result import Result, _jsonable
     from twin.scenario import parse_override
     overrides = dict(parse_override(s) for s in args.set or [])
     sc = api.load_scenario(args.scenario, overrides)
+    out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem
+    claim(out, force=args.force, names=Result.FILES, create=False)    # before the run: one line, exit 2
     progress = None if args.json else _progress_printer()
     res = api.run(sc, progress=progress)
     if progress:
         sys.stderr.write("\r" + " " * 70 + "\r")
-    out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem
-    res.save(out)
+    res.save(out, force=args.force)
     if args.json:
         print(json.dumps(_jsonable({**res.metrics, "out": str(out)})))
     else:
@@ -46,9 +48,17 @@ def add_scenario_arguments(parser, scenario_help: str = "scenario TOML file") ->
                         help="override a scenario key (value read as TOML: numbers, true/false, strings)")
 
 
+def add_force_argument(parser) -> None:
+    """--force: write into a non-empty folder hevtwin did not make (never over a file it did not write)."""
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty folder that holds no hevtwin results (files hevtwin "
+                             "did not write are never replaced or removed)")
+
+
 def add_subcommand(sub) -> None:
     r = sub.add_parser("run", help="simulate one scenario and write a results folder")
     add_scenario_arguments(r)
     r.add_argument("--out", metavar="DIR", help="results folder (default results/<scenario name>)")
+    add_force_argument(r)
     r.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     r.set_defaults(func=cmd_run)

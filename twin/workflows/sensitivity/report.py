@@ -15,6 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from twin import outdir  # noqa: E402
 from twin.workflows.study.report import Doc, factor_label  # noqa: E402
 
 FIG_DIR = "figures"
@@ -62,7 +63,7 @@ def morris_figure(o, unit: str, path: Path) -> None:
     ax.set_title(f"Morris elementary effects: {o.output} ({o.groups_used} trajectories)")
     ax.legend(loc="upper left", fontsize=7)
     ax.grid(alpha=0.3)
-    fig.savefig(path, dpi=110)
+    outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -81,7 +82,7 @@ def sobol_figure(o, path: Path) -> None:
     ax.set_title(f"Sobol' indices: {o.output} (N = {o.groups_used})")
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(axis="x", alpha=0.3)
-    fig.savefig(path, dpi=110)
+    outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -159,6 +160,7 @@ def sobol_words(o) -> str:
 
 def write_report(out: Path, spec, outcomes: list, rows: list[dict]) -> Path:
     figs = out / FIG_DIR
+    outdir.retire(out, under=FIG_DIR)          # the figures of an earlier report (only files hevtwin wrote)
     figs.mkdir(exist_ok=True)
     doc = Doc()
     doc.h(1, spec.title)
@@ -209,8 +211,8 @@ def write_report(out: Path, spec, outcomes: list, rows: list[dict]) -> Path:
         doc.table(["run", "method", "sample", "error"],
                   [[r["run"], r["study"], r["value"], r["error"]] for r in failed[:50]])
     path = out / "report.md"
-    path.write_text(doc.markdown(), encoding="utf-8")
-    (out / "report.html").write_text(doc.html(spec.title), encoding="utf-8")
+    outdir.write_text(path, doc.markdown())
+    outdir.write_text(out / "report.html", doc.html(spec.title))
     return path
 
 

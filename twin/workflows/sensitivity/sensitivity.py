@@ -54,10 +54,11 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from twin import outdir
 from twin.errors import HevtwinError
-from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_factors, positive_int, read_spec,
+from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_factors, option_int, positive_int, read_spec,
                                           section, string_list)
-from twin.workflows.study.study import (METRIC_COLUMNS, POINT_KEY, TABLE, Run, _cell, execute_runs, folder_locked,
+from twin.workflows.study.study import (METRIC_COLUMNS, POINT_KEY, TABLE, Run, _cell, claim_out, execute_runs, folder_locked,
                                        make_run)
 
 SPEC_KEYS = ("name", "title", "description", "base", "fixed", "outputs", "methods", "morris", "sobol", "factors")
@@ -121,9 +122,9 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, methods
              "conf_level": ss.get("conf_level", 0.95)}
     if not (isinstance(sobol["conf_level"], float) and 0 < sobol["conf_level"] < 1):
         fail(path, f"sobol.conf_level: expected a number between 0 and 1, got {sobol['conf_level']!r}")
-    if trajectories is not None:
+    if option_int("--trajectories", trajectories) is not None:
         morris["trajectories"] = trajectories
-    if sobol_n is not None:
+    if option_int("--sobol-n", sobol_n, 2) is not None:
         sobol["n"] = sobol_n
     if sobol["n"] & (sobol["n"] - 1):
         fail(path, f"sobol.n: expected a power of 2 (Sobol' sequence), got {sobol['n']}")
@@ -164,7 +165,7 @@ def expand(spec: SensitivitySpec) -> tuple[dict[str, np.ndarray], list[Run]]:
 
 def write_sample(path: Path, spec: SensitivitySpec, designs: dict[str, np.ndarray]) -> None:
     keys = [f.key for f in spec.factors]
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with outdir.replacing(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["method", "sample", *keys, *(f"u:{k}" for k in keys)])
         for method, design in designs.items():
@@ -274,7 +275,7 @@ INDEX_COLUMNS = ["method", "output", "factor", "range", "rank", "rank_half", "mu
 
 def write_indices(path: Path, spec: SensitivitySpec, outcomes: list[Outcome]) -> None:
     ranges = {f.key: f.describe() for f in spec.factors}
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with outdir.replacing(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, INDEX_COLUMNS, lineterminator="\n")
         w.writeheader()
         for o in outcomes:
@@ -316,7 +317,8 @@ def default_out(spec_path: str | Path) -> Path:
 def run_sensitivity(path: str | Path, out: str | Path | None = None, workers: int | None = None,
                     scheduler: str | None = None, resume: bool = False, overrides: dict[str, Any] | None = None,
                     methods: list[str] | None = None, trajectories: int | None = None, sobol_n: int | None = None,
-                    evaluator: str | None = None, progress: TextIO | None = None) -> SensitivitySummary:
+                    evaluator: str | None = None, progress: TextIO | None = None,
+                    force: bool = False) -> SensitivitySummary:
     """Sample, run (through the study executor), analyse, and write the folder."""
     from .report import write_report
     t = time.perf_counter()
@@ -324,8 +326,8 @@ def run_sensitivity(path: str | Path, out: str | Path | None = None, workers: in
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
     spec = load_spec(path, overrides, methods, trajectories, sobol_n)
     designs, runs = expand(spec)
-    out = Path(out) if out is not None else default_out(path)
-    out.mkdir(parents=True, exist_ok=True)
+    out = claim_out(out if out is not None else default_out(path), force,
+                    (TABLE, SAMPLE_TABLE, INDICES_TABLE, "report.md", "report.html"))
     with folder_locked(out, progress):        # one run per output folder
         write_sample(out / SAMPLE_TABLE, spec, designs)
         rows, executed, reused = execute_runs(runs, out / TABLE, workers=workers, scheduler=scheduler,

@@ -1,6 +1,8 @@
 """``hevtwin study FILE [--out DIR] [--workers N] [--scheduler ADDRESS] [--resume] [--set key=value]... [--strict]``."""
 from __future__ import annotations
 
+from twin.workflows.run.cli import add_force_argument
+
 
 def add_executor_options(p, out_default: str, varied: str = "the swept values still win",
                          evaluator: bool = False, resume: str = "") -> None:
@@ -12,6 +14,7 @@ def add_executor_options(p, out_default: str, varied: str = "the swept values st
                    help="run on a Dask distributed cluster (e.g. tcp://host:8786) instead of locally")
     p.add_argument("--resume", action="store_true",
                    help="keep the finished rows of DIR/results.csv and run only the missing ones" + resume)
+    add_force_argument(p)
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help=f"override a scenario key in every run ({varied})")
     if evaluator:
@@ -23,7 +26,7 @@ def add_executor_options(p, out_default: str, varied: str = "the swept values st
 def executor_kwargs(args) -> dict:
     """The options of add_executor_options as keyword arguments (--set as a dict of scenario keys)."""
     from twin.scenario import parse_override
-    kw = dict(out=args.out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+    kw = dict(out=args.out, workers=args.workers, scheduler=args.scheduler, resume=args.resume, force=args.force,
               overrides=dict(parse_override(s) for s in args.set or []))
     if hasattr(args, "evaluator"):
         kw["evaluator"] = args.evaluator

@@ -163,6 +163,13 @@ def positive_int(path: Path, section: dict, where: str, key: str, default: int, 
     return v
 
 
+def option_int(option: str, value: int | None, minimum: int = 1) -> int | None:
+    """A command-line count (``--trials N``): None passes, anything below ``minimum`` is a one-line error."""
+    if value is not None and value < minimum:
+        raise ScenarioError(f"{option} must be at least {minimum}, got {value}")
+    return value
+
+
 def section(path: Path, tree: dict, name: str, known: tuple[str, ...]) -> dict:
     s = tree.get(name, {})
     if not isinstance(s, dict):

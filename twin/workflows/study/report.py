@@ -14,7 +14,6 @@ import html
 import json
 import math
 import re
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from twin import outdir  # noqa: E402
 from twin.scenario import SCHEMA  # noqa: E402
 
 FIG_DIR = "figures"
@@ -159,7 +159,7 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
         a.set_ylim(bottom=0.0)            # honest scale: both indexes are > 0
     if ax[0].get_legend_handles_labels()[0]:
         ax[0].legend(fontsize=8)
-    fig.savefig(path, dpi=110)
+    outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -195,7 +195,7 @@ def variant_figure(title: str, rows: list[dict], path: Path) -> None:
         a.set_ylim(bottom=0.0)
     if crossed:
         fig.legend(loc="outside lower center", ncols=len(variants), fontsize=8)
-    fig.savefig(path, dpi=110)
+    outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -274,11 +274,10 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
     ``workers`` > 1 draws the figures in that many forked processes (where fork exists)."""
     from twin.result import versions
     fig_dir = out / FIG_DIR
-    if fig_dir.is_dir():
-        shutil.rmtree(fig_dir)
-    fig_dir.mkdir(parents=True)
+    outdir.retire(out, under=FIG_DIR)          # the figures of an earlier report (only files hevtwin wrote)
+    fig_dir.mkdir(parents=True, exist_ok=True)
     v = versions()
-    (out / "versions.json").write_text(json.dumps(v, indent=2) + "\n")
+    outdir.write_text(out / "versions.json", json.dumps(v, indent=2) + "\n")
 
     doc = Doc()
     doc.h(1, study.title)
@@ -346,8 +345,8 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
                    for r in failed])
     draw_figures(figures, workers)
     md = out / "report.md"
-    md.write_text(doc.markdown(), encoding="utf-8")
-    (out / "report.html").write_text(doc.html(study.title), encoding="utf-8")
+    outdir.write_text(md, doc.markdown())
+    outdir.write_text(out / "report.html", doc.html(study.title))
     return md
 
 
@@ -360,6 +359,7 @@ def draw_figures(jobs: list[tuple], workers: int = 1) -> None:
     """Draw the figure jobs (function, arguments): in this process, or spread over ``workers``
     forked processes (matplotlib's drawing is the report's cost: ~0.15 s a figure)."""
     import multiprocessing as mp
+    outdir.adopt(*(args[-1] for _, args in jobs))     # each job's last argument is its path: one manifest write
     n = min(workers, len(jobs))
     if n > 1 and "fork" in mp.get_all_start_methods():
         with mp.get_context("fork").Pool(n) as pool:

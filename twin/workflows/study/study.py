@@ -37,17 +37,16 @@ from __future__ import annotations
 import csv
 import json
 import os
-import shutil
 import sys
 import time
-import tomllib
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from twin import outdir
 from twin.errors import HevtwinError, ScenarioError
-from twin.scenario import SCHEMA, Scenario, _flatten, validate_key
+from twin.scenario import SCHEMA, Scenario, _flatten, read_toml, validate_key
 
 from .lock import FolderLock
 
@@ -107,17 +106,6 @@ def _fail(path: Path, msg: str):
     raise ScenarioError(f"{path}: {msg}")
 
 
-def read_toml(path: Path, what: str = "study") -> dict:
-    """A spec file's TOML tree (a missing file or bad TOML: one-line ScenarioError)."""
-    if not path.is_file():
-        raise ScenarioError(f"{what} file not found: {path}")
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        _fail(path, f"not valid TOML ({' '.join(str(exc).split())})")
-
-
 def check_top_keys(path: Path, tree: dict, known: tuple[str, ...], what: str = "study") -> None:
     """No unknown top-level key; name, title, description and base are strings."""
     unknown = [k for k in tree if k not in known]
@@ -152,7 +140,7 @@ def _is_scalar(v: Any) -> bool:
 def load_study(path: str | Path, overrides: dict[str, Any] | None = None) -> Study:
     """Read and validate a study file (and its includes); nothing runs."""
     path = Path(path)
-    tree = read_toml(path)
+    tree = read_toml(path, "study")
     specs = _load(path, tree, dict(overrides or {}), stack=())
     names = [s.name for s in specs]
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -183,7 +171,7 @@ def _load(path: Path, tree: dict, outer: dict[str, Any], stack: tuple) -> list[S
             sub = path.parent / rel
             if not sub.is_file():
                 _fail(path, f"included study file not found: {sub}")
-            specs += _load(sub, read_toml(sub), merged, stack + (resolved,))
+            specs += _load(sub, read_toml(sub, "study"), merged, stack + (resolved,))
         return specs
 
     # a study file proper
@@ -424,12 +412,10 @@ class TableWriter:
         self._synced = time.monotonic()
 
     def _write_all(self, rows):
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with tmp.open("w", newline="", encoding="utf-8") as fh:
+        with outdir.replacing(self.path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
             w = csv.DictWriter(fh, COLUMNS, lineterminator="\n")
             w.writeheader()
             w.writerows(sorted(rows, key=lambda r: int(r["run"])))
-        os.replace(tmp, self.path)
 
     def append(self, row: dict[str, str]) -> None:
         self._w.writerow(row)
@@ -537,7 +523,7 @@ def execute_runs(runs: list[Run], table: Path, workers: int | None = None, sched
     if resume and table.is_file():
         previous, damaged = scan_table(table)
         if damaged:                             # keep the original before the table is rewritten
-            shutil.copyfile(table, table.with_name(table.name + ".damaged"))
+            outdir.copy_aside(table, table.with_name(table.name + ".damaged"))
             print(damage_note(table, damaged), file=log)
     from_table = finished_cells(previous)
     known = {**from_table, **done}
@@ -586,6 +572,15 @@ def execute_runs(runs: list[Run], table: Path, workers: int | None = None, sched
     return final, executed, reused
 
 
+#: what a study's folder holds (checked against files hevtwin did not write before any run)
+STUDY_FILES = (TABLE, "report.md", "report.html", "versions.json")
+
+
+def claim_out(out: str | Path, force: bool = False, names=STUDY_FILES) -> Path:
+    """The output folder of a batch command, claimed before any run (twin/outdir.claim)."""
+    return outdir.claim(out, force=force, names=names)
+
+
 @contextmanager
 def folder_locked(out: Path, progress: TextIO | None = None):
     """Hold the output folder's lock (``.study.lock``, lock.py) for the block: a second study,
@@ -606,17 +601,17 @@ def default_out(study_path: str | Path) -> Path:
 
 def run_study(path: str | Path, out: str | Path | None = None, workers: int | None = None,
               scheduler: str | None = None, resume: bool = False, overrides: dict[str, Any] | None = None,
-              report: bool = True, progress: TextIO | None = None) -> StudySummary:
+              report: bool = True, progress: TextIO | None = None, force: bool = False) -> StudySummary:
     """Validate, expand and execute a study; write the table (as runs finish) and the report.
 
-    The output folder is locked for the duration (``.study.lock``, see lock.py)."""
+    The output folder is claimed first (twin/outdir.py: a folder holding files hevtwin did not
+    write is refused unless ``force``) and locked for the duration (``.study.lock``, lock.py)."""
     t_start = time.perf_counter()
     if workers is not None and workers < 1:
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
     study = load_study(path, overrides)
     runs = expand(study)
-    out = Path(out) if out is not None else default_out(path)
-    out.mkdir(parents=True, exist_ok=True)
+    out = claim_out(out if out is not None else default_out(path), force)
     with folder_locked(out, progress):        # a second study on this folder stops here, one line
         table = out / TABLE
         final, executed, reused = execute_runs(runs, table, workers=workers, scheduler=scheduler, resume=resume,

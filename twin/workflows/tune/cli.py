@@ -6,12 +6,14 @@ from pathlib import Path
 import sys
 
 from twin.errors import ScenarioError
+from twin.outdir import claim
+from twin.workflows.run.cli import add_force_argument
 
 from .ladder import INTEGRATOR_ORDER, LADDERS, REFERENCE_INTEGRATOR, REFERENCE_STEP_S, base_setting, reference_setting
 from .measures import _fmt_err
 from .recommend import Tolerances
-from .session import tune
-from .writeback import TUNE_COMMENT, write_back
+from .session import TuneReport, tune
+from .writeback import TUNE_COMMENT, check_write_back, write_back
 
 
 def add_subcommand(sub) -> None:
@@ -43,6 +45,7 @@ def add_subcommand(sub) -> None:
                    help="write the recommended [solver] block (and the ECU/output sample times) into FILE: "
                         "updates an existing scenario in place, or creates FILE as a copy of SCENARIO")
     t.add_argument("--out", metavar="DIR", help="output folder (default results/tune/<scenario name>)")
+    add_force_argument(t)
     t.add_argument("--serve", action="store_true", help="start the live tuning page instead of the ladder")
     t.add_argument("--port", type=int, default=8765, help="port of --serve (127.0.0.1 only; 0 = any free port)")
     t.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -72,10 +75,13 @@ def cmd_tune(args) -> int:
     if args.repeat < 1:
         raise ScenarioError("--repeat must be >= 1")
     ladder = LADDERS[args.ladder](base, ref)
+    out = Path(args.out) if args.out else Path("results") / "tune" / Path(args.scenario).stem
+    claim(out, force=args.force, names=TuneReport.FILES, create=False)     # before the ladder runs
+    if args.write_back:
+        check_write_back(args.write_back)
     log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     rep = tune(sc, ladder, ref, tol, repeat=args.repeat, log=log)
-    out = Path(args.out) if args.out else Path("results") / "tune" / Path(args.scenario).stem
-    rep.save(out)
+    rep.save(out, force=args.force)
     print(rep.table())
     print(f"written       {out}/ (tune_table.txt, tune.csv, tune.json, error_vs_cost.png)")
     if args.write_back:

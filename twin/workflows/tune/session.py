@@ -87,12 +87,15 @@ class TuneReport:
                                                             "wall_s": rec.row.wall_s},
             "recommendation_reason": rec.reason, "total_wall_s": self.total_wall_s, "notes": self.notes})
 
-    def save(self, out_dir: str | Path) -> Path:
-        out_dir = Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "tune_table.txt").write_text(self.table() + "\n")
-        (out_dir / "tune.json").write_text(json.dumps(self.to_json(), indent=2) + "\n")
-        with (out_dir / "tune.csv").open("w", newline="") as fh:
+    FILES = ("tune_table.txt", "tune.json", "tune.csv", "error_vs_cost.png")
+
+    def save(self, out_dir: str | Path, force: bool = False) -> Path:
+        """The tune folder (twin/outdir.py: files hevtwin did not write are never replaced)."""
+        from twin import outdir
+        out_dir = outdir.claim(out_dir, force=force, names=self.FILES)
+        outdir.write_text(out_dir / "tune_table.txt", self.table() + "\n")
+        outdir.write_text(out_dir / "tune.json", json.dumps(self.to_json(), indent=2) + "\n")
+        with outdir.replacing(out_dir / "tune.csv") as tmp, tmp.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["integrator", "step_s", "spectral_radius", "control_sample_s", "output_sample_s", "status",
                         "wall_s", "real_time_factor", "j_max", "t_start", "err_j_max_rel", "err_jerk_rel",
@@ -103,7 +106,8 @@ class TuneReport:
                             r.wall_s, r.rtf, r.j_max, r.t_start, *(r.errors.get(c) for c in
                                                                    ("j_max", "jerk", "accel", "speed", "t_start")),
                             r.ecu_slips, r.qualifies, r.flags()])
-        plot_error_vs_cost(self, out_dir / "error_vs_cost.png")
+        with outdir.replacing(out_dir / "error_vs_cost.png") as tmp:
+            plot_error_vs_cost(self, tmp)
         return out_dir
 
 

@@ -80,6 +80,26 @@ def update_toml_text(text: str, tables: dict[str, dict[str, Any]], comment: str 
     return "\n".join(lines) + "\n"
 
 
+def check_write_back(target: str | Path) -> Path:
+    """Before the ladder runs: the write-back target is a TOML file that can be updated (or created)."""
+    from twin.errors import OutputError
+    from twin.scenario import read_toml
+    target = Path(target)
+    if target.is_dir():
+        raise OutputError(f"--write-back {target}: is a folder; name a scenario file")
+    if target.exists():
+        read_toml(target, "--write-back")                     # text, TOML: one line each otherwise
+        if not os.access(target, os.W_OK):
+            raise OutputError(f"--write-back {target}: not writable")
+    else:
+        base = target.parent if str(target.parent) else Path(".")
+        while not base.exists() and base != base.parent:
+            base = base.parent
+        if not base.is_dir() or not os.access(base, os.W_OK):
+            raise OutputError(f"--write-back {target}: cannot create it in {base}")
+    return target
+
+
 def write_back(setting: Setting, target: str | Path, source: str | Path | None = None,
                comment: str | None = None) -> Path:
     """Write the setting into `target`: update its tables in place when it exists, else create it

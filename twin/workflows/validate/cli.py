@@ -4,12 +4,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from twin.workflows.run.cli import add_force_argument
+
 
 def cmd_validate(args) -> int:
     from twin.workflows.validate.validate import table, validate
     out = Path(args.out) if args.out else Path("results") / "validation"
     checks = validate(out, quick=args.quick, update_reference=args.update_reference,
-                      log=lambda s: print(s, file=sys.stderr))
+                      log=lambda s: print(s, file=sys.stderr), force=args.force)
     print(table(checks))
     failed = sum(not c.passed for c in checks)
     print(f"{len(checks) - failed} passed, {failed} failed  (details: {out}/validation.md)")
@@ -19,6 +21,7 @@ def cmd_validate(args) -> int:
 def add_subcommand(sub) -> None:
     v = sub.add_parser("validate", help="verification, calibration targets and regression; exit 1 on failure")
     v.add_argument("--out", metavar="DIR", help="output folder (default results/validation)")
+    add_force_argument(v)
     v.add_argument("--quick", action="store_true", help="regression on the baseline only (not the study set)")
     v.add_argument("--update-reference", action="store_true",
                    help="write the regression reference from this run instead of comparing")

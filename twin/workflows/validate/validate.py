@@ -182,8 +182,10 @@ def _regression(out_dir: Path, quick: bool, update: bool) -> list[Check]:
                   f"j_max {100 * REG_J_REL:g} %, t_start {1e3 * REG_T_ABS:g} ms")]
 
 
-def validate(out_dir: Path, quick: bool = False, update_reference: bool = False, log=print) -> list[Check]:
-    out_dir.mkdir(parents=True, exist_ok=True)
+def validate(out_dir: Path, quick: bool = False, update_reference: bool = False, log=print,
+             force: bool = False) -> list[Check]:
+    from twin import outdir
+    out_dir = outdir.claim(out_dir, force=force, names=("validation.json", "validation.md"))
     checks: list[Check] = []
     t0 = time.perf_counter()
     for fn in (_kinematics, _modes, _energy, _convergence, _calibration):
@@ -192,9 +194,9 @@ def validate(out_dir: Path, quick: bool = False, update_reference: bool = False,
         checks.extend(got if isinstance(got, list) else [got])
     log("  running regression ...")
     checks.extend(_regression(out_dir, quick, update_reference))
-    (out_dir / "validation.json").write_text(json.dumps(
+    outdir.write_text(out_dir / "validation.json", json.dumps(
         {"wall_s": time.perf_counter() - t0, "checks": [asdict(c) for c in checks]}, indent=2) + "\n")
-    (out_dir / "validation.md").write_text(table(checks) + "\n")
+    outdir.write_text(out_dir / "validation.md", table(checks) + "\n")
     return checks
 
 
