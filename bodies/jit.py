@@ -12,6 +12,7 @@ Python functions in place with one warning.
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 
 
@@ -20,10 +21,31 @@ def reference_requested(env_var: str) -> bool:
     return os.environ.get(env_var, "") not in ("", "0")
 
 
+_ANNOUNCED = False
+
+
+def announce_first_compile(module_file: str) -> None:
+    """Say once per process, on stderr, that the kernels are being compiled when the module's
+    numba cache (``__pycache__/<module>.*.nbi``) is missing: the first run after an install
+    spends ~15 s here, and a silent terminal looks hung."""
+    global _ANNOUNCED
+    import sys
+    from pathlib import Path
+    f = Path(module_file)
+    if _ANNOUNCED or any((f.parent / "__pycache__").glob(f"{f.stem}.*.nbi")):
+        return
+    _ANNOUNCED = True
+    print("hevtwin: compiling the numba kernels (once after an install, ~15 s; cached after that) ...",
+          file=sys.stderr, flush=True)
+
+
 def compile_kernels(env_var: str, build, what: str) -> bool:
     """Run ``build()`` unless ``env_var`` selects the reference; True when it compiled."""
     if reference_requested(env_var):
         return False
+    module = sys.modules.get(getattr(build, "__module__", ""), None)
+    if getattr(module, "__file__", None):
+        announce_first_compile(module.__file__)
     try:
         build()
         return True

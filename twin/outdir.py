@@ -260,6 +260,33 @@ def is_hevtwin_fmu(path: Path) -> bool:
         return False
 
 
+#: the PNG text chunk every stand-alone hevtwin figure carries (so it can be recognised and redrawn)
+PNG_METADATA = {"Software": "hevtwin"}
+
+
+def is_hevtwin_png(path: Path) -> bool:
+    """Whether ``path`` is a figure hevtwin drew (its PNG text chunk says so)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return False
+    return head.startswith(b"\x89PNG") and b"Software\x00hevtwin" in head
+
+
+def save_figure_file(fig, path: str | Path, option: str = "OUT.png", **kw) -> Path:
+    """A stand-alone figure file: checked (a folder, another suffix, a PNG hevtwin did not draw are
+    refused), drawn beside and renamed over."""
+    p = check_output_file(path, ".png", option, ours=is_hevtwin_png)
+    staged = p.with_name(f".{p.name}.{os.getpid()}.part")
+    try:
+        fig.savefig(staged, format="png", metadata=PNG_METADATA, **kw)
+        os.replace(staged, p)
+    finally:
+        staged.unlink(missing_ok=True)
+    return p
+
+
 def check_output_file(path: str | Path, suffix: str, option: str = "--out", ours=is_hevtwin_fmu) -> Path:
     """A single output file (an FMU): not a folder, named ``*suffix``, its folder writable; an
     existing file is replaced only if ``ours(path)`` says hevtwin wrote it. Returns the absolute path."""

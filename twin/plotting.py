@@ -17,6 +17,7 @@ RPM = 60.0 / (2.0 * 3.141592653589793)
 
 #: one colour per machine on every panel and figure (speed, torque, power, envelopes)
 COLOURS = {"engine": "C0", "mg1": "C1", "mg2": "C2", "ring": "C4", "brake": "C7", "bus": "k"}
+STAGE_COLOURS = {1: "0.6", 2: "C8", 3: "C3", 4: "C9"}       # EV, B1 release, cranking, ECVT (sequencer ids)
 LABELS = {"engine": "engine", "mg1": "MG1", "mg2": "MG2", "ring": "ring", "brake": "B1 brake"}
 
 
@@ -90,13 +91,15 @@ def plot_start(result, path: str | Path | None = None):
     return fig
 
 
-def plot_electrical(result, path: str | Path | None = None):
+def plot_electrical(result, path: str | Path | None = None, envelopes: dict | None = None):
     """Battery power against its limits, SOC/voltage, and each motor's operating points
-    on its torque envelope (at the run's highest and lowest bus voltage)."""
-    s, envelopes = result.series, result.envelopes()
+    on its torque envelope (at the run's highest and lowest bus voltage), coloured by stage.
+    ``envelopes``: Result.envelopes(), when computed already (a figure process has no motors)."""
+    s = result.series
+    envelopes = result.envelopes() if envelopes is None else envelopes
     t = s["t_s"]
     fig = plt.figure(figsize=(11, 8))
-    gs = fig.add_gridspec(2, 2, left=0.07, right=0.95, top=0.9, bottom=0.07, hspace=0.3, wspace=0.35)
+    gs = fig.add_gridspec(2, 2, left=0.07, right=0.93, top=0.9, bottom=0.07, hspace=0.3, wspace=0.3)
     ax = fig.add_subplot(gs[0, 0])
     ax.plot(t, s["P_bus_W"] / 1e3, color=COLOURS["bus"], label="bus (MG1 + MG2)")
     ax.plot(t, s["P_mg1_W"] / 1e3, lw=0.9, color=COLOURS["mg1"], label="MG1")
@@ -130,14 +133,18 @@ def plot_electrical(result, path: str | Path | None = None):
                 w = np.asarray(w)
                 a.plot(w * RPM, tmax, "k-" if "max" in label else "k:", lw=1, label=f"envelope, {label}")
                 a.plot(w * RPM, -np.asarray(tmax), "k-" if "max" in label else "k:", lw=1)
-        sc = a.scatter(s[f"w_{name}_rad_s"] * RPM, s[col], c=t, s=4, cmap="viridis", rasterized=True)
+        stage = np.asarray(s["stage"])
+        for st, st_name in STAGE_NAMES.items():
+            on = stage == st
+            if on.any():
+                a.plot(s[f"w_{name}_rad_s"][on] * RPM, s[col][on], ".", ms=2.5, color=STAGE_COLOURS[st],
+                       label=st_name)
         a.set_xlabel(f"{LABELS[name]} speed [rpm]")
         a.set_ylabel("torque [N·m]")
         a.set_title(f"{LABELS[name]} operating points on its torque envelope", fontsize=9, color=COLOURS[name])
         a.xaxis.set_major_locator(MaxNLocator(6))
         a.grid(alpha=0.3)
-        a.legend(fontsize=7, loc="lower left")
-        fig.colorbar(sc, ax=a, label="time [s]")
+        a.legend(fontsize=7, loc="lower left", ncol=2, markerscale=3)
     fig.suptitle(f"Battery and motors: {title_of(result)}", fontsize=11)
     if path is not None:
         fig.savefig(path, dpi=100)

@@ -107,24 +107,56 @@ class Result:
     #: the files a results folder holds (save writes exactly these)
     FILES = ("scenario.toml", "versions.json", "metrics.json", "timeseries.csv", "start.png", "electrical.png")
 
-    def save(self, out_dir: str | Path, force: bool = False) -> Path:
+    def save(self, out_dir: str | Path, force: bool = False, figures=None) -> Path:
         """Write the results folder (checked as twin.outdir.claim checks it: a folder holding files
         hevtwin did not write is refused unless ``force``). Each file is written beside its name
-        and renamed over it; no other file is touched."""
+        and renamed over it; no other file is touched. ``figures``: a twin.figure_workers.
+        FigureWorkers to draw the PNGs in (made before the run, its workers import matplotlib
+        meanwhile); by default one is made here."""
         from . import outdir
+        from .figure_workers import FigureWorkers
         folder = outdir.claim(out_dir, force=force, names=self.FILES)
-        names = list(self.series)
-        data = np.column_stack([self.series[n] for n in names])
-        outdir.write_text(folder / "scenario.toml", self.scenario.to_toml())
-        outdir.write_text(folder / "versions.json", json.dumps(versions(), indent=2) + "\n")
-        outdir.write_text(folder / "metrics.json", json.dumps(_jsonable(self.metrics), indent=2) + "\n")
-        with outdir.replacing(folder / "timeseries.csv") as tmp:
-            np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
-        with outdir.replacing(folder / "start.png") as tmp:
-            self.plot(tmp)
-        with outdir.replacing(folder / "electrical.png") as tmp:
-            self.plot_electrical(tmp)
+        own = figures is None
+        figures = FigureWorkers() if own else figures
+        try:
+            with outdir.replacing(folder / "start.png") as start_tmp, \
+                    outdir.replacing(folder / "electrical.png") as elec_tmp:
+                figures_done = _Async(figures.draw, [("plot_electrical", self, elec_tmp,    # the slower first
+                                                      {"envelopes": self.envelopes()}),
+                                                     ("plot_start", self, start_tmp, {})])
+                names = list(self.series)
+                data = np.column_stack([self.series[n] for n in names])
+                outdir.write_text(folder / "scenario.toml", self.scenario.to_toml())
+                outdir.write_text(folder / "versions.json", json.dumps(versions(), indent=2) + "\n")
+                outdir.write_text(folder / "metrics.json", json.dumps(_jsonable(self.metrics), indent=2) + "\n")
+                with outdir.replacing(folder / "timeseries.csv") as tmp:
+                    np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+                figures_done.wait()
+        finally:
+            if own:
+                figures.close()
         return folder
+
+
+class _Async:
+    """Run ``fn(arg)`` in a thread (it waits on worker processes) while the caller writes the rest."""
+
+    def __init__(self, fn, arg):
+        import threading
+        self._exc = None
+
+        def target():
+            try:
+                fn(arg)
+            except BaseException as exc:  # re-raised in wait()
+                self._exc = exc
+        self._thread = threading.Thread(target=target, daemon=True)
+        self._thread.start()
+
+    def wait(self) -> None:
+        self._thread.join()
+        if self._exc is not None:
+            raise self._exc
 
 
 def jsonable(obj):

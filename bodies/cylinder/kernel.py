@@ -503,6 +503,8 @@ if _numba is None:  # pragma: no cover
     warnings.warn("bodies.cylinder.kernel: numba is not installed; the cylinder step runs interpreted "
                   "(~10 us instead of ~1.5 us per step)")
 else:
+    from bodies.jit import announce_first_compile
+    announce_first_compile(__file__)
     try:
         _friction_from_table = _numba.njit("float64(float64[::1], float64)", cache=True)(_friction_from_table)
         _friction_slope = _numba.njit("float64(float64[::1], float64)", cache=True)(_friction_slope)

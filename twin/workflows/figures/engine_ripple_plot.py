@@ -56,7 +56,8 @@ def plot_ripple(path_png: str, speeds_rpm=(200.0, 800.0)) -> str:
     np.atleast_1d(axes)[-1].set_xlabel("cycle angle of cylinder 1 [deg] (0 = gas-exchange TDC, 360 = firing TDC)")
     np.atleast_1d(axes)[-1].set_xticks(np.arange(0, 721, 90))
     fig.tight_layout()
-    fig.savefig(path_png, dpi=120)
+    from twin.outdir import save_figure_file
+    save_figure_file(fig, path_png, dpi=120)
     plt.close(fig)
     return path_png
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from twin import api
+from twin.outdir import check_output_file, is_hevtwin_png, save_figure_file
 from twin.scenario import parse_override
 
 TRACES = (("w_engine", "w_engine_rad_s", "engine [rad/s]"), ("w_mg1", "w_mg1_rad_s", "MG1 [rad/s]"),
@@ -62,7 +63,7 @@ def plot(out: str | Path, overrides: dict | None = None) -> dict:
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("FMU (fmpy, step-wise) vs hevtwin run: baseline, mean engine")
     fig.tight_layout()
-    fig.savefig(out, dpi=80)
+    save_figure_file(fig, out, dpi=80)
     plt.close(fig)
     return dev
 
@@ -76,6 +77,7 @@ def main(argv=None) -> int:
         ov[k] = v
         del args[i:i + 2]
     out = args[0] if args else "docs/figures/fmu_vs_run.png"
+    check_output_file(out, ".png", "OUT.png", ours=is_hevtwin_png)        # before the build and the runs
     dev = plot(out, ov)
     print(f"{out}: " + ", ".join(f"{k} {v:.3g} %" for k, v in dev.items()))
     return 0

@@ -20,19 +20,24 @@ def _progress_printer():
 
 
 def cmd_run(args) -> int:
-    from twin import api
+    from twin.figure_workers import FigureWorkers
     from twin.outdir import claim
     from twin.result import Result, _jsonable
-    from twin.scenario import parse_override
+    from twin.scenario import Scenario, parse_override
     overrides = dict(parse_override(s) for s in args.set or [])
-    sc = api.load_scenario(args.scenario, overrides)
+    sc = Scenario.from_file(args.scenario).with_overrides(overrides)
     out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem
     claim(out, force=args.force, names=Result.FILES, create=False)    # before the run: one line, exit 2
-    progress = None if args.json else _progress_printer()
-    res = api.run(sc, progress=progress)
-    if progress:
-        sys.stderr.write("\r" + " " * 70 + "\r")
-    res.save(out, force=args.force)
+    # two figure processes import matplotlib while this one imports the solver and simulates:
+    # one forked now, one once the imports are done (each overlaps one phase on the second core)
+    with FigureWorkers(1) as figures:
+        from twin import api
+        figures.add()
+        progress = None if args.json else _progress_printer()
+        res = api.run(sc, progress=progress)
+        if progress:
+            sys.stderr.write("\r" + " " * 70 + "\r")
+        res.save(out, force=args.force, figures=figures)
     if args.json:
         print(json.dumps(_jsonable({**res.metrics, "out": str(out)})))
     else:
