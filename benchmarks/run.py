@@ -1,21 +1,18 @@
-"""Speed benchmark of issue 10 (not a test: nothing here asserts a time).
+"""Speed benchmark (not a test: nothing here asserts a time); docs/performance.md shows its output.
 
     python benchmarks/run.py [--repeat 5] [--no-study] [--workers 2]
 
-Prints, in one run on this machine:
+Prints, in one run on this machine, at the present solver defaults:
   * the real-time factor (RTF = simulated time / wall time of the whole ``api.run`` call) of the
     baseline with each engine model, median and min-max of ``--repeat`` calls in this process
     after one warm-up call; the same on CPU time (``time.process_time``), which other jobs on
-    the machine disturb less than wall time;
-  * the accuracy of each setting against the fine reference of ``hevtwin tune`` (generalized-
-    alpha, h = 2e-5) with the tune tolerances, and whether it qualifies;
-  * the wall time of ``hevtwin study scenarios/studies/all.toml`` on ``--workers`` processes;
-each at the present defaults (issue 10n: solver.step_s per engine model, 5e-4 crank-angle and
-2.5e-4 mean-value; Newton relative tolerance 1e-6 with the Jacobian renewed when an iteration
-contracts by less than 0.1) and, for context, at the previous defaults (issue 10s: h = 2.5e-4 for
-both, relative tolerance 1e-5, the first Jacobian kept for the whole run), and the crank-angle
-engine at h = 1e-3 (output every 1 ms: qualifies, but halves the output grid). The reference is
-the tune reference: generalized-alpha at 2e-5 with the tight Newton solve (REFERENCE_NEWTON).
+    the machine disturb less than wall time; and the crank-angle engine at h = 1e-3 s with a
+    1 ms output grid, for context;
+  * the accuracy of each setting against the fine reference of ``hevtwin tune`` with the tune
+    tolerances, and whether it qualifies;
+  * the wall time of the whole ``hevtwin run scenarios/baseline.toml`` command (a new process:
+    imports, run, the results folder with both figures), median of ``--repeat``;
+  * the wall time of ``hevtwin study scenarios/studies/all.toml`` on ``--workers`` processes.
 """
 from __future__ import annotations
 
@@ -38,15 +35,11 @@ from twin.workflows.tune.session import run_once  # noqa: E402
 
 BASELINE = ROOT / "scenarios" / "baseline.toml"
 STUDY = ROOT / "scenarios" / "studies" / "all.toml"
-PREVIOUS = {"solver.step_s": 2.5e-4, "solver.newton_relative_tolerance": 1e-5,   # issue 10s defaults
-            "solver.newton_contractivity": 0.5}
 COARSE = {"solver.step_s": 1e-3, "output.sample_time_s": 1e-3}   # context: crank-angle engine at 1 ms
 CASES = [  # (label, overrides)
     ("cylinder, default", {}),
-    ("cylinder, previous (10s)", PREVIOUS),
     ("cylinder, h=1e-3 out=1e-3", COARSE),
     ("mean, default", {"engine.model": "mean"}),
-    ("mean, previous (10s)", {"engine.model": "mean", **PREVIOUS}),
 ]
 
 
@@ -74,6 +67,19 @@ def accuracy(sc, ref_cache: dict) -> dict:
     tol = Tolerances(t_start=sc["control.sample_time_s"]).checked()
     errs["qualifies"] = all(within(errs[c], v) for c, v in tol.items())
     return errs
+
+
+def run_command_wall(repeat: int) -> list[float]:
+    """Wall times of the whole ``hevtwin run`` command of the baseline, each a new process."""
+    walls = []
+    with tempfile.TemporaryDirectory() as out:
+        for _ in range(repeat + 1):                      # the first one warms the disk cache
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "twin.workflows.cli", "run", str(BASELINE), "--out",
+                            f"{out}/r"], cwd=out, check=True, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+            walls.append(time.perf_counter() - t0)
+    return walls[1:]
 
 
 def study_wall(overrides: dict, workers: int) -> float:
@@ -105,10 +111,11 @@ def main(argv=None) -> int:
               f"{r['rtf_cpu']:8.1f} {r['j_max']:8.2f} {r['t_start']:8.3f} {100 * e['j_max']:6.2f}% "
               f"{100 * e['jerk']:6.2f}% {100 * e['speed']:6.2f}% {1e3 * e['t_start']:5.2f}ms  "
               f"{'yes' if e['qualifies'] else 'NO'}", flush=True)
+    walls = run_command_wall(a.repeat)
+    print(f"hevtwin run scenarios/baseline.toml (whole command): {statistics.median(walls):.2f} s wall "
+          f"(min {min(walls):.2f}, max {max(walls):.2f})", flush=True)
     if not a.no_study:
-        for label, ov in (("default", {}), ("previous", PREVIOUS)):
-            print(f"study all.toml, {label:8s} ({a.workers} workers): {study_wall(ov, a.workers):6.1f} s wall",
-                  flush=True)
+        print(f"study all.toml ({a.workers} workers): {study_wall({}, a.workers):6.1f} s wall", flush=True)
     return 0
 
 

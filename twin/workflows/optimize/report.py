@@ -123,6 +123,9 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
         body.append(row)
     head = ["point", *names] + (["optimum vs synthesis (j_max)"] if OPTIMUM in names and "synthesis" in names else [])
     doc.table(head, body)
+    for n in names:
+        if n != OPTIMUM and OPTIMUM in refs:
+            doc.p(comparison_sentence(n, refs[n], refs[OPTIMUM], spec, end))
     failed = [t for t in study.trials if t.state.name == "FAIL"]
     if failed:
         doc.h(2, "Failed trials")
@@ -131,6 +134,34 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
     outdir.write_text(path, doc.markdown())
     outdir.write_text(out / "report.html", doc.html(spec.title))
     return path
+
+
+def comparison_sentence(name: str, ref, opt, spec, end: float) -> str:
+    """Why the optimum and a compared setting stand as they do, in one sentence: where the setting
+    is smoother, and whether the search could have chosen it (its worst start within the bound)."""
+    pr, po = ref.per_point(end), opt.per_point(end)
+    pts = [p for p in spec.points if p in pr and p in po]
+    smoother = [p for p in pts if pr[p][0] < po[p][0]]
+    (j_ref, t_ref), (j_opt, t_opt) = ref.worst(end), opt.worst(end)
+    slow = max(pts, key=lambda p: pr[p][1]) if pts else None
+    bound = spec.t_start_max
+    infeasible = bool(bound) and t_ref > bound
+    breaks = (f"its slowest start, {t_ref:.3f} s at {slow}, breaks the t_start bound of {bound:g} s"
+              if infeasible else "")
+    if not smoother:
+        return (f"**{name}**: the optimum is smoother at every point (worst j_max {j_opt:.1f} against "
+                f"{j_ref:.1f} m/s³)" + (f", and {name} cannot be chosen anyway: {breaks}." if infeasible else "."))
+    lead = (f"**{name}** is smoother than the optimum at {len(smoother)} of {len(pts)} points"
+            + (f" ({', '.join(smoother)})" if len(smoother) < len(pts) else ""))
+    if infeasible:
+        return (lead + f", but the search cannot choose it: {breaks}. Within the bound it found nothing "
+                f"smoother in the worst case than {j_opt:.1f} m/s³ ({name}: {j_ref:.1f}).")
+    if j_ref < j_opt:
+        return (lead + f" and keeps the bound (slowest start {t_ref:.3f} s), so the search missed it: worst "
+                f"j_max {j_ref:.1f} against the optimum's {j_opt:.1f} m/s³ (a larger budget or a seeded "
+                "search would find it).")
+    return (lead + f"; in the worst case, which the search minimises, the optimum is smoother ({j_opt:.1f} "
+            f"against {j_ref:.1f} m/s³).")
 
 
 def _val(v) -> str:

@@ -30,7 +30,7 @@ def _short(key: str) -> str:
 
 
 def morris_figure(o, unit: str, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(7.0, 5.2), layout="constrained")
+    fig, ax = plt.subplots(figsize=(7.0, 5.8), layout="constrained")
     ks = list(o.indices)
     mu = np.array([o.indices[k]["mu_star"] for k in ks])
     conf = np.array([o.indices[k]["mu_star_conf"] for k in ks])
@@ -61,7 +61,7 @@ def morris_figure(o, unit: str, path: Path) -> None:
     ax.set_xlabel(f"μ* of {o.output} {unit}")
     ax.set_ylabel(f"σ of {o.output} {unit}")
     ax.set_title(f"Morris elementary effects: {o.output} ({o.groups_used} trajectories)")
-    ax.legend(loc="upper left", fontsize=7)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize=7, frameon=False)   # never over a point
     ax.grid(alpha=0.3)
     outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
@@ -158,6 +158,72 @@ def sobol_words(o) -> str:
                                        "a large share of the variance comes from interactions") + ".")
 
 
+#: factors an engineer cannot choose for a start: where it happens (operating point), the battery's
+#: state and limits, the engine's condition and the cylinder-to-cylinder ripple (ERT)
+CONDITION_PREFIXES = ("operating_point.", "battery.", "engine.coolant_temp_C", "engine.manifold_pressure_kPa",
+                      "engine.ert_ratio")
+
+
+def is_condition(key: str) -> bool:
+    return key.startswith(CONDITION_PREFIXES)
+
+
+def _span(f) -> str:
+    from twin.workflows.study.factors import _fmt
+    if f.values is not None:
+        return f"from {_fmt(f.values[0])} to {_fmt(f.values[-1])}"
+    return f"over ± {f.lo:g} … {f.hi:g}" if f.offset else f"from {f.lo:g} to {f.hi:g}"
+
+
+def direction_words(f, o) -> str:
+    """One factor's Morris effect on one output in words: the direction (the signed mean μ against
+    μ*: the same size when every step moves the output the same way) and whether it depends on the
+    other factors (σ > μ*). A list of more than two values that are not numbers (points A–I) has
+    no direction: its values are stepped through in the listed order."""
+    ix = o.indices[f.key]
+    mu, mu_star, sigma = ix["mu"], max(ix["mu_star"], 1e-300), ix["sigma"]
+    nominal = f.values is not None and len(f.values) > 2 and not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in f.values)
+    if f.values is not None and len(f.values) == 2 and isinstance(f.values[0], bool):
+        verb = f"switching `{f.key}` on"
+    else:
+        verb = f"raising `{f.key}` {_span(f)}"
+    if nominal:
+        text = f"`{f.key}` ({', '.join(map(str, f.values))}) changes {o.output} (μ* = {mu_star:.3g})"
+    elif abs(mu) >= 0.7 * mu_star:
+        text = f"{verb} {'raises' if mu > 0 else 'lowers'} {o.output}"
+    elif abs(mu) >= 0.3 * mu_star:
+        text = f"{verb} mostly {'raises' if mu > 0 else 'lowers'} {o.output}, not everywhere (μ = {mu:.3g}, μ* = {mu_star:.3g})"
+    else:
+        return (f"{verb} moves {o.output} either way, depending on the other factors (μ = {mu:.3g}, "
+                f"μ* = {mu_star:.3g}, σ/μ* = {sigma / mu_star:.1f})")
+    if sigma > mu_star:
+        text += f"; how much depends on the other factors (σ/μ* = {sigma / mu_star:.1f})"
+    return text
+
+
+def choice_section(doc, spec, outcomes: list) -> None:
+    """What an engineer can choose, apart from what he cannot, with each top factor's direction."""
+    morris = [o for o in outcomes if o.method == "morris" and o.indices]
+    if not morris:
+        return
+    factors = {f.key: f for f in spec.factors}
+    doc.h(2, "Which settings make the start smooth")
+    doc.p("Settings are what a calibration or control engineer chooses (control and engine settings, "
+          "motor sizing); conditions are what he cannot (the operating point, the battery's state and "
+          "limits, the engine's condition and its ripple). Each list holds the factors with μ* at least "
+          "10 % of the largest, the most influential first; directions come from the Morris elementary "
+          "effects (μ: their signed mean).")
+    for o in morris:
+        rank = [k for k in o.ranking() if k in factors]
+        top = max(o.indices[rank[0]]["mu_star"], 1e-300)
+        for label, keep in (("settings", lambda k: not is_condition(k)), ("conditions", is_condition)):
+            ks = [k for k in rank if keep(k) and o.indices[k]["mu_star"] >= 0.1 * top][:4]
+            doc.p(f"**{o.output}, {label}:**" + ("" if ks else " none."))
+            if ks:
+                doc.bullets([direction_words(factors[k], o) + "." for k in ks])
+
+
 def write_report(out: Path, spec, outcomes: list, rows: list[dict]) -> Path:
     figs = out / FIG_DIR
     outdir.retire(out, under=FIG_DIR)          # the figures of an earlier report (only files hevtwin wrote)
@@ -174,6 +240,7 @@ def write_report(out: Path, spec, outcomes: list, rows: list[dict]) -> Path:
     doc.p("Not-started runs enter t_start censored at end_time_s − t0 (a lower bound); a failed run drops its "
           "Morris trajectory or Sobol' block for that output (counts per output below).")
     doc.table(["factor", "range or values"], [[f"`{f.key}`", f.describe()] for f in spec.factors])
+    choice_section(doc, spec, outcomes)
     doc.h(2, "Summary")
     for o in outcomes:
         if not o.indices:

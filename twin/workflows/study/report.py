@@ -98,8 +98,49 @@ def _axes(title: str, constrained: bool = True):
     return fig, ax
 
 
-def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path: Path) -> None:
-    """j_max and t_start against one swept factor (one line per condition point if crossed)."""
+POINT_KEY = "operating_point.name"
+
+
+def point_labels(base, points) -> dict[str, str]:
+    """``{"A": "A\\n20 km/h\\n60 N·m"}``: each start condition point with its vehicle speed and ring
+    demand torque on the base scenario (twin.scenario.condition_point)."""
+    from twin.scenario import condition_point
+    out = {}
+    for p in points:
+        try:
+            v, d = condition_point(base.with_overrides({POINT_KEY: p}))
+        except Exception:          # an unknown point is the table's error, not the figure's
+            continue
+        out[p] = f"{p}\n{3.6 * v:.0f} km/h\n{d:.0f} N·m"
+    return out
+
+
+def _bars(ax, groups: dict, cats: list, labels: dict) -> None:
+    """Grouped bars of a categorical factor with few levels (on/off): one bar per value."""
+    n = max(len(groups), 1)
+    width = 0.7 / n
+    for gi, (point, grp) in enumerate(groups.items()):
+        for k, a in enumerate(ax):
+            col = ("j_max", "t_start")[k]
+            for r in grp:
+                x = cats.index(_value(r)) + (gi - (n - 1) / 2) * width
+                y = _num(r[col])
+                if y is None:
+                    a.plot([x], [0.0], "x", ms=8, color="k", clip_on=False)
+                    continue
+                a.bar(x, y, width=0.95 * width, color=f"C{gi % 10}",
+                      label=(labels.get(point, f"point {point}").replace("\n", ", ") if point else None)
+                      if k == 0 and r is grp[0] else None)
+                a.annotate(_fmt(y, ".1f" if k == 0 else ".3f"), (x, y), xytext=(0, 2), textcoords="offset points",
+                           ha="center", fontsize=7)
+
+
+def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path: Path,
+                 labels: dict[str, str] | None = None) -> None:
+    """j_max and t_start against one swept factor (one line per condition point if crossed; bars
+    for a categorical factor of up to three values, e.g. on/off). ``labels``: tick or legend text
+    of the condition points (point_labels)."""
+    labels = labels or {}
     values = [_value(r) for r in rows]
     numbers = [v for v in values if _is_number(v)]
     levels = [v for v in values if not _is_number(v)]
@@ -112,10 +153,13 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
     groups: dict[str, list[dict]] = {}
     for r in rows:
         groups.setdefault(r["point"], []).append(r)
+    bars = not numeric and len(cats) <= 3
+    if bars:
+        _bars(ax, groups, cats, labels)
     not_started_labelled = False
-    for gi, (point, grp) in enumerate(groups.items()):
+    for gi, (point, grp) in enumerate(groups.items() if not bars else ()):
         color = f"C{gi % 10}"
-        label = f"point {point}" if point else None
+        label = labels.get(point, f"point {point}").replace("\n", ", ") if point else None
         pts = [(_value(r), _num(r["j_max"]), _num(r["t_start"]), r["status"]) for r in grp]
         if numeric:
             line = sorted((p for p in pts if _is_number(p[0])), key=lambda p: p[0])
@@ -150,21 +194,28 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
             if _is_number(reference):
                 a.axvline(reference, color="0.5", ls=":", lw=1.2, label="base" if a is ax[0] else None)
         else:
-            a.set_xticks(range(len(cats)), [_fmt_value(c) for c in cats])
+            a.set_xticks(range(len(cats)), [labels.get(c, _fmt_value(c)) if factor == POINT_KEY else _fmt_value(c)
+                                            for c in cats], fontsize=8 if factor == POINT_KEY else None)
             a.set_xlim(-0.5, len(cats) - 0.5)
             if reference in cats:
                 a.axvline(cats.index(reference), color="0.5", ls=":", lw=1.2,
                           label="base" if a is ax[0] else None)
-        a.set_xlabel(factor_label(factor))
+        a.set_xlabel(factor_label(factor) + (" (vehicle speed, ring demand torque)" if factor == POINT_KEY else ""))
         a.set_ylim(bottom=0.0)            # honest scale: both indexes are > 0
+        if bars:
+            a.set_ylim(top=a.get_ylim()[1] * 1.08)    # room for the value labels
+    if factor == POINT_KEY:
+        fig.subplots_adjust(bottom=0.27)
     if ax[0].get_legend_handles_labels()[0]:
         ax[0].legend(fontsize=8)
     outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
-def variant_figure(title: str, rows: list[dict], path: Path) -> None:
-    """Grouped bars: j_max and t_start per condition point (or per variant), one colour per variant."""
+def variant_figure(title: str, rows: list[dict], path: Path, labels: dict[str, str] | None = None) -> None:
+    """Grouped bars: j_max and t_start per condition point (or per variant), one colour per variant.
+    ``labels``: tick text of the condition points (point_labels)."""
+    labels = labels or {}
     variants = list(dict.fromkeys(_value(r) for r in rows))
     points = list(dict.fromkeys(r["point"] for r in rows))
     crossed = points != [""]
@@ -188,8 +239,8 @@ def variant_figure(title: str, rows: list[dict], path: Path) -> None:
             a.bar(xs, ys, width=width * 0.95, color=f"C{vi % 10}", label=str(var) if k == 0 else None)
     for a in ax:
         if crossed:
-            a.set_xticks(range(len(points)), points)
-            a.set_xlabel("start condition point")
+            a.set_xticks(range(len(points)), [labels.get(p, p) for p in points], fontsize=7 if labels else None)
+            a.set_xlabel("start condition point" + (" (vehicle speed, ring demand torque)" if labels else ""))
         else:
             a.set_xticks(range(len(variants)), [str(v) for v in variants], rotation=15)
         a.set_ylim(bottom=0.0)
@@ -213,6 +264,9 @@ class Doc:
     def img(self, src: str, alt: str):
         self.blocks.append(("img", src, alt))
 
+    def bullets(self, items: list[str]):
+        self.blocks.append(("ul", list(items)))
+
     def table(self, head: list[str], rows: list[list[str]]):
         self.blocks.append(("table", head, rows))
 
@@ -225,6 +279,8 @@ class Doc:
                 out.append(b[1])
             elif b[0] == "img":
                 out.append(f"![{b[2]}]({b[1]})")
+            elif b[0] == "ul":
+                out.append("\n".join(f"- {item}" for item in b[1]))
             else:
                 cell = lambda s: str(s).replace("|", "\\|")
                 lines = ["| " + " | ".join(cell(c) for c in b[1]) + " |",
@@ -246,6 +302,8 @@ class Doc:
                 body.append(f"<p>{inline(b[1])}</p>")
             elif b[0] == "img":
                 body.append(f'<img src="{html.escape(b[1])}" alt="{html.escape(b[2])}">')
+            elif b[0] == "ul":
+                body.append("<ul>" + "".join(f"<li>{inline(item)}</li>" for item in b[1]) + "</ul>")
             else:
                 head = "".join(f"<th>{inline(str(c))}</th>" for c in b[1])
                 rows = "".join("<tr>" + "".join(f"<td>{inline(str(c))}</td>" for c in r) + "</tr>" for r in b[2])
@@ -359,7 +417,7 @@ def draw_figures(jobs: list[tuple], workers: int = 1) -> None:
     """Draw the figure jobs (function, arguments): in this process, or spread over ``workers``
     forked processes (matplotlib's drawing is the report's cost: ~0.15 s a figure)."""
     import multiprocessing as mp
-    outdir.adopt(*(args[-1] for _, args in jobs))     # each job's last argument is its path: one manifest write
+    outdir.adopt(*(a for _, args in jobs for a in args if isinstance(a, Path)))    # one manifest write for all
     n = min(workers, len(jobs))
     if n > 1 and "fork" in mp.get_all_start_methods():
         with mp.get_context("fork").Pool(n) as pool:
@@ -375,7 +433,9 @@ def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path, fig
     if factor in _ignored(rows):
         doc.p(f"Note: engine model `{_engine_model(rows)}` does not use `{factor}`; "
               "the indexes cannot change along this factor.")
-    figures.append((sweep_figure, (f"{spec.title}: {factor}", factor, rows, ref, fig)))
+    points = [v for v in spec.sweep.get(POINT_KEY, [])] + list(spec.points or [])
+    figures.append((sweep_figure, (f"{spec.title}: {factor}", factor, rows, ref, fig,
+                                   point_labels(spec.base, points))))
     crossed = any(r["point"] for r in rows)
     table = []
     for r in rows:
@@ -395,7 +455,7 @@ def _variant_section(doc: Doc, spec, rows: list[dict], fig: Path, figures: list)
     if ignored:
         doc.p(f"Note: engine model `{_engine_model(rows)}` does not use "
               + ", ".join(f"`{k}`" for k in sorted(ignored)) + ".")
-    figures.append((variant_figure, (spec.title, rows, fig)))
+    figures.append((variant_figure, (spec.title, rows, fig, point_labels(spec.base, spec.points or []))))
     names = [n for n, _ in spec.variants]
     if spec.points:
         for col, label, f in (("j_max", J_LABEL, ".1f"), ("t_start", T_LABEL, ".3f")):
