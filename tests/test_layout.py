@@ -1,4 +1,4 @@
-"""The layout of the code (README "Layout"): bodies/ -> controllers/ -> twin/ core -> twin/workflows/.
+"""The layout of the code (docs/layout.md): bodies/ -> controllers/ -> twin/ core -> twin/workflows/.
 
 Each room imports only the rooms before it, and no module takes part in an import cycle.
 The import graph is read from the source (every import statement, also the ones inside
@@ -91,6 +91,35 @@ def room(name: str) -> str:
 #: which rooms each room may import
 ALLOWED = {"bodies": {"bodies"}, "controllers": {"bodies", "controllers"},
            "twin": {"bodies", "controllers", "twin"}, "workflows": {"bodies", "controllers", "twin", "workflows"}}
+
+
+def workflow(name: str) -> str | None:
+    """The workflow folder of a module (``study`` for twin.workflows.study.report), or None."""
+    parts = name.split(".")
+    return parts[2] if len(parts) > 3 and parts[:2] == ["twin", "workflows"] else None
+
+
+#: a workflow folder imports the shared rooms (the batch engine runs/, options.py) and itself, and
+#: only these others: validate checks the calibration targets and reruns the study set, and the
+#: figures draw the FMU against a run
+WORKFLOW_USES = {"validate": {"calibrate", "study"}, "figures": {"fmu"}}
+
+
+def test_workflows_meet_only_in_the_shared_rooms():
+    """Commands share code through twin/workflows/runs/ (batch engine) and twin/workflows/options.py
+    (CLI options), never through another command's folder; runs/ imports no command."""
+    bad = []
+    for m, deps in graph().items():
+        w = workflow(m)
+        if w is None:
+            continue
+        for i in sorted(deps):
+            v = workflow(i)
+            if v is None or v == w or v == "runs":
+                continue
+            if w == "runs" or v not in WORKFLOW_USES.get(w, set()):
+                bad.append(f"{m} imports {i}")
+    assert bad == []
 
 
 def test_no_import_cycles():

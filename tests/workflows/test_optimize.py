@@ -12,12 +12,12 @@ import pytest
 from twin.errors import ScenarioError
 from twin.workflows.cli import main
 from twin.workflows.optimize.optimize import load_spec, run_optimize
-from twin.workflows.study.standins import BOWL_MIN
-from twin.workflows.study.study import read_table
+from twin.workflows.runs.standins import BOWL_MIN
+from twin.workflows.runs.table import read_table
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = json.dumps(str(ROOT / "scenarios" / "baseline.toml"))
-BOWL = "twin.workflows.study.standins:bowl"
+BOWL = "twin.workflows.runs.standins:bowl"
 
 SPEC = f"""
 base = {BASE}
@@ -109,7 +109,7 @@ def test_resume_proposes_an_interrupted_trial_again(tmp_path):
 
 
 def test_robust_mode_takes_the_worst_case_over_the_draws(tmp_path):
-    from twin.workflows.study.standins import bowl
+    from twin.workflows.runs.standins import bowl
     spec_path = write(tmp_path, SPEC.replace("trials = 60", "trials = 8").replace("[compare]", """[uncertain]
         "engine.ivc_deg" = { offset = [-10, 10] }
         "control.scurve_a" = { offset = [-5, 5] }

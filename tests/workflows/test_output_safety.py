@@ -71,7 +71,7 @@ def _commands(tmp: Path) -> dict[str, list[str]]:
         [variables]
         "control.scurve_a" = [5, 300]
         """)
-    ev = "twin.workflows.study.standins:bowl"
+    ev = "twin.workflows.runs.standins:bowl"
     return {
         "run": ["run", BASELINE, *SHORT],
         "study": ["study", study, "--workers", "1"],
@@ -218,7 +218,7 @@ def test_scenario_file_that_is_not_toml_is_one_line(tmp_path, content, message):
 def test_zero_counts_are_refused(tmp_path, argv, message):
     cmds = _commands(tmp_path)
     argv = [cmds["sensitivity"][1] if a == "SPEC" else cmds["optimize"][1] if a == "OPT" else a for a in argv]
-    rc, err = _call(argv + ["--out", str(tmp_path / "o"), "--evaluator", "twin.workflows.study.standins:bowl"],
+    rc, err = _call(argv + ["--out", str(tmp_path / "o"), "--evaluator", "twin.workflows.runs.standins:bowl"],
                     tmp_path)
     assert rc == 2 and message in err
     assert not (tmp_path / "o" / "report.md").exists()

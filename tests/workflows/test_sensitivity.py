@@ -12,12 +12,12 @@ import pytest
 from twin.errors import ScenarioError
 from twin.workflows.cli import main
 from twin.workflows.sensitivity.sensitivity import load_spec, run_sensitivity
-from twin.workflows.study.standins import ISHIGAMI_KEYS, ishigami_indices
-from twin.workflows.study.study import read_table
+from twin.workflows.runs.standins import ISHIGAMI_KEYS, ishigami_indices
+from twin.workflows.runs.table import read_table
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = json.dumps(str(ROOT / "scenarios" / "baseline.toml"))
-ISHIGAMI = "twin.workflows.study.standins:ishigami"
+ISHIGAMI = "twin.workflows.runs.standins:ishigami"
 DEAD = "engine.manifold_pressure_kPa"
 PI = math.pi
 

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from twin.workflows.study import executors
-from twin.workflows.study.study import COLUMNS, TIMING_COLUMNS, Progress, expand, load_study, read_table, run_study
+from twin.workflows.runs import executors
+from twin.workflows.runs.progress import Progress
+from twin.workflows.runs.table import COLUMNS, TIMING_COLUMNS, read_table
+from twin.workflows.study.study import expand, load_study, run_study
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = json.dumps(str(ROOT / "scenarios" / "baseline.toml"))     # absolute: the study files live in tmp

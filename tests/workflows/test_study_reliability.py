@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from twin.workflows.study import executors
-from twin.workflows.study.study import read_table, run_study
+from twin.workflows.runs import executors
+from twin.workflows.runs.table import read_table
+from twin.workflows.study.study import run_study
 
 psutil = pytest.importorskip("psutil")
 
@@ -154,7 +155,7 @@ def test_second_study_on_a_busy_folder_refuses_in_one_line(tmp_path):
 
 
 def test_a_stale_lock_is_taken_over(tmp_path):
-    from twin.workflows.study.lock import FolderLock
+    from twin.workflows.runs.lock import FolderLock
     out = tmp_path / "out"
     out.mkdir()
     dead = subprocess.Popen([sys.executable, "-c", "pass"])

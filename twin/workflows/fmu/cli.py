@@ -1,7 +1,7 @@
 """``hevtwin fmu SCENARIO [--out hevtwin.fmu] [--set key=value]...``."""
 from __future__ import annotations
 
-from twin.workflows.run.cli import add_scenario_arguments
+from twin.workflows.options import add_scenario_arguments
 
 
 def cmd_fmu(args) -> int:

@@ -49,10 +49,11 @@ from typing import Any, TextIO
 
 from twin import outdir
 from twin.errors import HevtwinError
-from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_factors, option_int, positive_int, read_spec,
-                                          section, string_list)
-from twin.workflows.study.study import (POINT_KEY, TABLE, Progress, Run, claim_out, execute_runs, finished_cells,
-                                       folder_locked, make_run, read_table)
+from twin.workflows.runs.batch import Run, claim_out, execute_runs, finished_cells, folder_locked, make_run
+from twin.workflows.runs.factors import (Factor, base_scenario, fail, option_int, parse_factors, positive_int,
+                                         read_spec, section, string_list)
+from twin.workflows.runs.progress import Progress
+from twin.workflows.runs.table import POINT_KEY, TABLE, read_table
 
 from .trials import BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, STORAGE, TRIALS_TABLE, choose_optimum, result
 
@@ -136,7 +137,7 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
         fail(path, "[compare] must be a table of named settings, e.g. BC = {}")
     if OPTIMUM in cmp:
         fail(path, f"compare.{OPTIMUM}: that name is the search's result")
-    from twin.workflows.study.factors import _check
+    from twin.workflows.runs.factors import _check
     for name, ov in cmp.items():
         for k, v in ov.items():
             _check(path, f"compare.{name}", k, v)
@@ -179,7 +180,7 @@ class Evaluation:
 
 def run_values(row: dict[str, str], end_time_s: float) -> tuple[float, float]:
     """(j_max, t_start) of a results row; t_start censored at end_time_s − t0 when not started."""
-    from twin.workflows.sensitivity.sensitivity import output_value
+    from twin.workflows.runs.table import output_value
     return output_value(row, "j_max", end_time_s)[0], output_value(row, "t_start", end_time_s)[0]
 
 

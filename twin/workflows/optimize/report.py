@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from twin import outdir  # noqa: E402
-from twin.workflows.study.report import Doc  # noqa: E402
+from twin.workflows.runs.doc import Doc  # noqa: E402
 
 from .trials import (BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, TRIALS_TABLE, completed, feasible,  # noqa: E402
                      pareto_front, result, trial_values, write_trials)
@@ -142,7 +142,7 @@ def comparison_sentence(name: str, ref, opt, spec, end: float) -> str:
     pr, po = ref.per_point(end), opt.per_point(end)
     pts = [p for p in spec.points if p in pr and p in po]
     smoother = [p for p in pts if pr[p][0] < po[p][0]]
-    (j_ref, t_ref), (j_opt, t_opt) = ref.worst(end), opt.worst(end)
+    (j_ref, t_ref), (j_opt, _) = ref.worst(end), opt.worst(end)
     slow = max(pts, key=lambda p: pr[p][1]) if pts else None
     bound = spec.t_start_max
     infeasible = bool(bound) and t_ref > bound

@@ -5,6 +5,8 @@ import json
 import sys
 from pathlib import Path
 
+from twin.workflows.options import add_force_argument, add_scenario_arguments
+
 
 def _progress_printer():
     if not sys.stderr.isatty():
@@ -44,20 +46,6 @@ def cmd_run(args) -> int:
         print(res.summary())
         print(f"results       {out}/ (scenario.toml, versions.json, metrics.json, timeseries.csv, start.png, electrical.png)")
     return 0
-
-
-def add_scenario_arguments(parser, scenario_help: str = "scenario TOML file") -> None:
-    """SCENARIO and --set key=value (also used by ``hevtwin fmu``)."""
-    parser.add_argument("scenario", help=scenario_help)
-    parser.add_argument("--set", action="append", metavar="KEY=VALUE",
-                        help="override a scenario key (value read as TOML: numbers, true/false, strings)")
-
-
-def add_force_argument(parser) -> None:
-    """--force: write into a non-empty folder hevtwin did not make (never over a file it did not write)."""
-    parser.add_argument("--force", action="store_true",
-                        help="write into a non-empty folder that holds no hevtwin results (files hevtwin "
-                             "did not write are never replaced or removed)")
 
 
 def add_subcommand(sub) -> None:

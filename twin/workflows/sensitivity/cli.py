@@ -2,7 +2,7 @@
 [--method morris|sobol]... [--trajectories R] [--sobol-n N] [--evaluator module:function]``."""
 from __future__ import annotations
 
-from twin.workflows.study.cli import add_spec_command
+from twin.workflows.options import add_spec_command
 
 
 def run(args, **kw):

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from twin import outdir  # noqa: E402
-from twin.workflows.study.report import Doc, factor_label  # noqa: E402
+from twin.workflows.runs.doc import Doc, factor_label  # noqa: E402
 
 FIG_DIR = "figures"
 INTERACTION = 0.05        # S_T - S1 above this counts as an interaction
@@ -169,7 +169,7 @@ def is_condition(key: str) -> bool:
 
 
 def _span(f) -> str:
-    from twin.workflows.study.factors import _fmt
+    from twin.workflows.runs.factors import _fmt
     if f.values is not None:
         return f"from {_fmt(f.values[0])} to {_fmt(f.values[-1])}"
     return f"over ± {f.lo:g} … {f.hi:g}" if f.offset else f"from {f.lo:g} to {f.hi:g}"

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,10 +55,10 @@ import numpy as np
 
 from twin import outdir
 from twin.errors import HevtwinError
-from twin.workflows.study.factors import (Factor, base_scenario, fail, parse_factors, option_int, positive_int, read_spec,
-                                          section, string_list)
-from twin.workflows.study.study import (METRIC_COLUMNS, POINT_KEY, TABLE, Run, _cell, claim_out, execute_runs, folder_locked,
-                                       make_run)
+from twin.workflows.runs.batch import Run, claim_out, execute_runs, folder_locked, make_run
+from twin.workflows.runs.factors import (Factor, base_scenario, fail, option_int, parse_factors, positive_int,
+                                         read_spec, section, string_list)
+from twin.workflows.runs.table import POINT_KEY, TABLE, cell, output_value
 
 SPEC_KEYS = ("name", "title", "description", "base", "fixed", "outputs", "methods", "morris", "sobol", "factors")
 METHODS = ("morris", "sobol")
@@ -170,31 +169,10 @@ def write_sample(path: Path, spec: SensitivitySpec, designs: dict[str, np.ndarra
         w.writerow(["method", "sample", *keys, *(f"u:{k}" for k in keys)])
         for method, design in designs.items():
             for i, u in enumerate(design):
-                w.writerow([method, i, *(_cell(v) for v in values_of(spec, u).values()), *(repr(float(x)) for x in u)])
+                w.writerow([method, i, *(cell(v) for v in values_of(spec, u).values()), *(repr(float(x)) for x in u)])
 
 
 # --- the outputs of the runs -------------------------------------------------------------
-def output_value(row: dict[str, str], output: str, end_time_s: float) -> tuple[float, bool]:
-    """(value, censored) of one output of a results row; nan where the run gives none."""
-    if row["status"] not in ("ok", "not_started"):
-        return math.nan, False
-    if output == "t_start" and row["status"] == "not_started":
-        t0 = _float(row.get("t0"))
-        return (end_time_s - t0 if math.isfinite(t0) else math.nan), True
-    if output in METRIC_COLUMNS:
-        return _float(row.get(output)), False
-    other = json.loads(row["metrics_other"]) if row.get("metrics_other") else {}
-    return _float(other.get(output)), False
-
-
-def _float(v: Any) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return math.nan
-    return x
-
-
 @dataclass
 class Outcome:
     """One output of one method: the indices per factor, and what entered them."""

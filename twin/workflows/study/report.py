@@ -10,7 +10,6 @@ and the failed runs.
 """
 from __future__ import annotations
 
-import html
 import json
 import math
 import re
@@ -23,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from twin import outdir  # noqa: E402
-from twin.scenario import SCHEMA  # noqa: E402
+from twin.workflows.runs.doc import Doc, factor_label  # noqa: E402
 
 FIG_DIR = "figures"
 J_LABEL, T_LABEL = "j_max [m/s³]", "t_start [s]"
@@ -56,11 +55,6 @@ def _fmt_value(v: Any) -> str:
 
 def _fmt(v: float | None, spec: str) -> str:
     return "—" if v is None else format(v, spec)
-
-
-def factor_label(key: str) -> str:
-    f = SCHEMA.get(key)
-    return f"{key} [{f.unit}]" if f is not None and f.unit else key
 
 
 def _slug(text: str) -> str:
@@ -99,11 +93,12 @@ def _axes(title: str, constrained: bool = True):
 
 
 POINT_KEY = "operating_point.name"
+POINT_AXIS = "condition point (speed km/h, ring torque N·m)"
 
 
 def point_labels(base, points) -> dict[str, str]:
-    """``{"A": "A\\n20 km/h\\n60 N·m"}``: each start condition point with its vehicle speed and ring
-    demand torque on the base scenario (twin.scenario.condition_point)."""
+    """``{"A": "A\\n20\\n290"}``: each start condition point with its vehicle speed [km/h] and ring
+    demand torque [N·m] on the base scenario (twin.scenario.condition_point; POINT_AXIS names the units)."""
     from twin.scenario import condition_point
     out = {}
     for p in points:
@@ -111,8 +106,14 @@ def point_labels(base, points) -> dict[str, str]:
             v, d = condition_point(base.with_overrides({POINT_KEY: p}))
         except Exception:          # an unknown point is the table's error, not the figure's
             continue
-        out[p] = f"{p}\n{3.6 * v:.0f} km/h\n{d:.0f} N·m"
+        out[p] = f"{p}\n{3.6 * v:.0f}\n{d:.0f}"
     return out
+
+
+def _legend_point(point: str, labels: dict[str, str]) -> str:
+    """``point A (20 km/h, 290 N·m)`` for a legend."""
+    parts = labels.get(point, point).split("\n")
+    return f"point {point}" + (f" ({parts[1]} km/h, {parts[2]} N·m)" if len(parts) == 3 else "")
 
 
 def _bars(ax, groups: dict, cats: list, labels: dict) -> None:
@@ -129,7 +130,7 @@ def _bars(ax, groups: dict, cats: list, labels: dict) -> None:
                     a.plot([x], [0.0], "x", ms=8, color="k", clip_on=False)
                     continue
                 a.bar(x, y, width=0.95 * width, color=f"C{gi % 10}",
-                      label=(labels.get(point, f"point {point}").replace("\n", ", ") if point else None)
+                      label=(_legend_point(point, labels) if point else None)
                       if k == 0 and r is grp[0] else None)
                 a.annotate(_fmt(y, ".1f" if k == 0 else ".3f"), (x, y), xytext=(0, 2), textcoords="offset points",
                            ha="center", fontsize=7)
@@ -159,7 +160,7 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
     not_started_labelled = False
     for gi, (point, grp) in enumerate(groups.items() if not bars else ()):
         color = f"C{gi % 10}"
-        label = labels.get(point, f"point {point}").replace("\n", ", ") if point else None
+        label = _legend_point(point, labels) if point else None
         pts = [(_value(r), _num(r["j_max"]), _num(r["t_start"]), r["status"]) for r in grp]
         if numeric:
             line = sorted((p for p in pts if _is_number(p[0])), key=lambda p: p[0])
@@ -200,7 +201,7 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
             if reference in cats:
                 a.axvline(cats.index(reference), color="0.5", ls=":", lw=1.2,
                           label="base" if a is ax[0] else None)
-        a.set_xlabel(factor_label(factor) + (" (vehicle speed, ring demand torque)" if factor == POINT_KEY else ""))
+        a.set_xlabel(POINT_AXIS if factor == POINT_KEY else factor_label(factor))
         a.set_ylim(bottom=0.0)            # honest scale: both indexes are > 0
         if bars:
             a.set_ylim(top=a.get_ylim()[1] * 1.08)    # room for the value labels
@@ -240,7 +241,7 @@ def variant_figure(title: str, rows: list[dict], path: Path, labels: dict[str, s
     for a in ax:
         if crossed:
             a.set_xticks(range(len(points)), [labels.get(p, p) for p in points], fontsize=7 if labels else None)
-            a.set_xlabel("start condition point" + (" (vehicle speed, ring demand torque)" if labels else ""))
+            a.set_xlabel(POINT_AXIS if labels else "start condition point")
         else:
             a.set_xticks(range(len(variants)), [str(v) for v in variants], rotation=15)
         a.set_ylim(bottom=0.0)
@@ -248,73 +249,6 @@ def variant_figure(title: str, rows: list[dict], path: Path, labels: dict[str, s
         fig.legend(loc="outside lower center", ncols=len(variants), fontsize=8)
     outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
-
-
-# --- the document: blocks rendered to Markdown and HTML --------------------------------------
-class Doc:
-    def __init__(self):
-        self.blocks: list[tuple] = []
-
-    def h(self, level: int, text: str):
-        self.blocks.append(("h", level, text))
-
-    def p(self, text: str):
-        self.blocks.append(("p", text))
-
-    def img(self, src: str, alt: str):
-        self.blocks.append(("img", src, alt))
-
-    def bullets(self, items: list[str]):
-        self.blocks.append(("ul", list(items)))
-
-    def table(self, head: list[str], rows: list[list[str]]):
-        self.blocks.append(("table", head, rows))
-
-    def markdown(self) -> str:
-        out = []
-        for b in self.blocks:
-            if b[0] == "h":
-                out.append("#" * b[1] + " " + b[2])
-            elif b[0] == "p":
-                out.append(b[1])
-            elif b[0] == "img":
-                out.append(f"![{b[2]}]({b[1]})")
-            elif b[0] == "ul":
-                out.append("\n".join(f"- {item}" for item in b[1]))
-            else:
-                cell = lambda s: str(s).replace("|", "\\|")
-                lines = ["| " + " | ".join(cell(c) for c in b[1]) + " |",
-                         "|" + "|".join("---" for _ in b[1]) + "|"]
-                lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in b[2]]
-                out.append("\n".join(lines))
-        return "\n\n".join(out) + "\n"
-
-    def html(self, title: str) -> str:
-        def inline(s: str) -> str:
-            s = html.escape(s)
-            s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
-            return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", s)
-        body = []
-        for b in self.blocks:
-            if b[0] == "h":
-                body.append(f"<h{b[1]}>{inline(b[2])}</h{b[1]}>")
-            elif b[0] == "p":
-                body.append(f"<p>{inline(b[1])}</p>")
-            elif b[0] == "img":
-                body.append(f'<img src="{html.escape(b[1])}" alt="{html.escape(b[2])}">')
-            elif b[0] == "ul":
-                body.append("<ul>" + "".join(f"<li>{inline(item)}</li>" for item in b[1]) + "</ul>")
-            else:
-                head = "".join(f"<th>{inline(str(c))}</th>" for c in b[1])
-                rows = "".join("<tr>" + "".join(f"<td>{inline(str(c))}</td>" for c in r) + "</tr>" for r in b[2])
-                body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
-        style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;padding:0 1em;color:#222}"
-                 "table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;"
-                 "padding:.2em .6em;text-align:right}th{background:#f3f3f3}img{max-width:100%}"
-                 "td:first-child,th:first-child{text-align:left}"
-                 "code{background:#f3f3f3;padding:0 .2em}")
-        return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
-                f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
 
 
 def _range(vals: list[float], spec: str) -> tuple[str, str]:

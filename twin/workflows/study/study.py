@@ -34,36 +34,22 @@ Runs with the same resolved scenario (same hash) are simulated once.
 """
 from __future__ import annotations
 
-import csv
-import json
 import os
-import sys
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from twin import outdir
 from twin.errors import HevtwinError, ScenarioError
 from twin.scenario import SCHEMA, Scenario, _flatten, read_toml, validate_key
+from twin.workflows.runs.batch import (Run, claim_out, default_workers, execute_runs, folder_locked,
+                                       make_run)
+from twin.workflows.runs.factors import check_top_keys, fail as _fail
+from twin.workflows.runs.table import POINT_KEY, TABLE
 
-from .lock import FolderLock
 
 STUDY_KEYS = ("name", "title", "description", "base", "fixed", "sweep", "variant", "points", "include")
 VARIANT_KEYS = ("name", "overrides", "description")
-POINT_KEY = "operating_point.name"
-
-# --- the results table -------------------------------------------------------
-KEY_COLUMNS = ["run", "study", "factor", "value", "point", "overrides"]
-METRIC_COLUMNS = ["j_max", "t_start", "t0", "tf", "t_release", "j_rms", "a_v_initial", "a_v_min_window",
-                  "jerk_filter_Hz", "sim_time_s"]
-TIMING_COLUMNS = ["wall_s", "sim_wall_s", "real_time_factor"]     # differ between reruns
-RESULT_COLUMNS = ["status", "message", "error", *METRIC_COLUMNS, "metrics_other", "scenario_hash",
-                  *TIMING_COLUMNS]
-COLUMNS = KEY_COLUMNS + RESULT_COLUMNS
-TABLE = "results.csv"
-_NAMED_METRICS = set(METRIC_COLUMNS) | {"status", "message", "scenario_hash", "wall_s", "real_time_factor"}
 
 
 # --- study files ---------------------------------------------------------------
@@ -100,20 +86,6 @@ def _names(tree: dict, path: Path) -> tuple[str, str, str]:
     """(name, title, description) of a study file; name defaults to the file name, title to the name."""
     name = str(tree.get("name", path.stem))
     return name, str(tree.get("title", name)), str(tree.get("description", ""))
-
-
-def _fail(path: Path, msg: str):
-    raise ScenarioError(f"{path}: {msg}")
-
-
-def check_top_keys(path: Path, tree: dict, known: tuple[str, ...], what: str = "study") -> None:
-    """No unknown top-level key; name, title, description and base are strings."""
-    unknown = [k for k in tree if k not in known]
-    if unknown:
-        _fail(path, f"unknown {what} key '{unknown[0]}' (known: {', '.join(known)})")
-    for k in ("name", "title", "description", "base"):
-        if k in tree and not isinstance(tree[k], str):
-            _fail(path, f"'{k}' must be a string")
 
 
 def _check_key(path: Path, where: str, key: str, value: Any) -> None:
@@ -238,41 +210,6 @@ def _load(path: Path, tree: dict, outer: dict[str, Any], stack: tuple) -> list[S
     return [spec]
 
 
-# --- runs ------------------------------------------------------------------------
-@dataclass
-class Run:
-    index: int
-    study: str
-    factor: str               # the swept key, or "variant"
-    value: Any                # the swept value, or the variant name
-    point: str | None
-    overrides: dict[str, Any]  # everything applied on top of the base file
-    tree: dict | None         # the resolved scenario (None if a value was rejected)
-    hash: str                 # resolved scenario hash ("" if rejected)
-    error: str = ""           # why the scenario was rejected
-
-    def key_cells(self) -> dict[str, str]:
-        return {"run": str(self.index), "study": self.study, "factor": self.factor,
-                "value": json.dumps(self.value, ensure_ascii=False), "point": self.point or "",
-                "overrides": json.dumps(self.overrides, ensure_ascii=False)}
-
-
-def make_run(index: int, study: str, factor: str, value: Any, point: str | None, base: Scenario,
-             varied: dict[str, Any], fixed: dict[str, Any] | None = None) -> Run:
-    """One run: ``base`` with ``varied`` applied (a value the scenario rejects is the run's error).
-
-    ``fixed`` is what the base already carries on top of its file; the row's ``overrides`` column
-    shows ``fixed`` then ``varied``.
-    """
-    from .executors import one_line
-    try:
-        sc = base.with_overrides(varied)
-        tree, h, err = sc.to_tree(), sc.hash(), ""
-    except ScenarioError as exc:
-        tree, h, err = None, "", one_line(exc)
-    return Run(index, study, factor, value, point, {**(fixed or {}), **varied}, tree, h, err)
-
-
 def expand(study: Study) -> list[Run]:
     """Every run of the study, in a fixed order (study, factor, value, point)."""
     runs: list[Run] = []
@@ -284,195 +221,6 @@ def expand(study: Study) -> list[Run]:
                 varied = {**ov, **({POINT_KEY: point} if point else {})}
                 runs.append(make_run(len(runs), spec.name, factor, value, point, spec.base, varied, spec.fixed))
     return runs
-
-
-# --- table I/O ---------------------------------------------------------------------
-def _cell(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return repr(v)            # shortest round-trip form: bit-identical on reading back
-    if isinstance(v, (dict, list)):
-        return json.dumps(v, sort_keys=True, ensure_ascii=False)
-    return str(v)
-
-
-def result_cells(outcome: dict) -> dict[str, str]:
-    """The result columns of a row from a worker outcome (see executors.run_tree)."""
-    m = outcome.get("metrics")
-    cells = {c: "" for c in RESULT_COLUMNS}
-    cells["wall_s"] = _cell(outcome.get("wall_s"))
-    if m is None:
-        cells["status"] = "error"
-        cells["error"] = outcome.get("error") or "unknown error"
-        return cells
-    cells["status"] = str(m.get("status", ""))
-    cells["message"] = " ".join(str(m.get("message") or "").split())
-    for c in METRIC_COLUMNS:
-        cells[c] = _cell(m.get(c))
-    cells["metrics_other"] = _cell({k: v for k, v in m.items() if k not in _NAMED_METRICS})
-    cells["scenario_hash"] = _cell(m.get("scenario_hash"))
-    cells["sim_wall_s"] = _cell(m.get("wall_s"))
-    cells["real_time_factor"] = _cell(m.get("real_time_factor"))
-    return cells
-
-
-_STATUSES = ("ok", "not_started", "error")
-_HASH_CHARS = set("0123456789abcdef")
-
-
-def _row_problem(fields: list[str]) -> str | None:
-    """Why one parsed line is not a complete row of this table (None: it is)."""
-    if len(fields) != len(COLUMNS):
-        return f"{len(fields)} of {len(COLUMNS)} fields"
-    r = dict(zip(COLUMNS, fields))
-    if not r["run"].isdigit():
-        return f"run {r['run'][:20]!r}"
-    if r["status"] not in _STATUSES:
-        return f"status {r['status'][:20]!r}"
-    h = r["scenario_hash"]
-    if (h or r["status"] != "error") and not (len(h) == 16 and set(h) <= _HASH_CHARS):
-        return f"scenario_hash {h[:20]!r}"
-    try:
-        for c in ("value", "overrides") + (("metrics_other",) if r["metrics_other"] else ()):
-            json.loads(r[c])
-        for c in METRIC_COLUMNS + TIMING_COLUMNS:
-            if r[c]:
-                float(r[c])
-    except ValueError:
-        return f"column {c} unreadable"
-    return None
-
-
-def scan_table(path: Path) -> tuple[list[dict[str, str]], list[str]]:
-    """(complete rows, damaged lines) of a results table.
-
-    A row is complete when its line ends with a newline, has every column and
-    its cells read back (run index, status, hash, numbers, JSON); anything
-    else (a run cut off by a crash mid-write, a truncated or garbled file) is
-    a damaged line, described as ``"line N: why"``. A header of another
-    version is an error (the rows cannot be reused).
-    """
-    text = path.read_bytes().decode("utf-8", errors="replace")
-    lines = text.split("\n")                 # the last item: what follows the last newline
-    tail = lines.pop()
-    header = next(csv.reader([lines[0]]), []) if lines else COLUMNS
-    damaged = []
-    if header != COLUMNS:
-        if header and all(h.isidentifier() and h.islower() for h in header):
-            raise HevtwinError(f"{path}: its columns are not this version's; run the study again without --resume")
-        damaged.append("line 1: header damaged")          # the rows are still read by position
-    rows = []
-    for n, line in enumerate(lines[1:], start=2):
-        if not line:
-            continue
-        try:
-            fields = next(csv.reader([line]))
-        except csv.Error:
-            fields = []
-        why = _row_problem(fields)
-        if why:
-            damaged.append(f"line {n}: {why}")
-        else:
-            rows.append(dict(zip(COLUMNS, fields)))
-    if tail:
-        damaged.append(f"line {len(lines) + 1}: cut off (no end of line)")
-    if not lines and not tail:
-        damaged.append("empty file")
-    return rows, damaged
-
-
-def read_table(path: Path) -> list[dict[str, str]]:
-    """The complete rows of a results table (damaged lines, e.g. a half-written last one, are skipped;
-    :func:`scan_table` says which)."""
-    return scan_table(path)[0]
-
-
-def damage_note(path: Path, damaged: list[str]) -> str:
-    """One line on the damaged part of a table kept aside in ``<table>.damaged``."""
-    shown = "; ".join(damaged[:3]) + (f"; ... {len(damaged) - 3} more" if len(damaged) > 3 else "")
-    return (f"resume: {path} has {len(damaged)} damaged line{'s' if len(damaged) != 1 else ''} ({shown}); "
-            f"the original is kept as {path.name}.damaged and their runs are run again")
-
-
-FSYNC_EVERY_S = 1.0
-
-
-class TableWriter:
-    """Appends rows as they come (flushed per row, fsync'd at most every FSYNC_EVERY_S); rewrites
-    the file sorted at the end."""
-
-    def __init__(self, path: Path, rows: list[dict[str, str]]):
-        self.path = path
-        self._write_all(rows)
-        self._fh = path.open("a", newline="", encoding="utf-8")
-        self._w = csv.DictWriter(self._fh, COLUMNS, lineterminator="\n")
-        self._synced = time.monotonic()
-
-    def _write_all(self, rows):
-        with outdir.replacing(self.path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
-            w = csv.DictWriter(fh, COLUMNS, lineterminator="\n")
-            w.writeheader()
-            w.writerows(sorted(rows, key=lambda r: int(r["run"])))
-
-    def append(self, row: dict[str, str]) -> None:
-        self._w.writerow(row)
-        self._fh.flush()                   # a crash of this process loses no finished row
-        now = time.monotonic()
-        if now - self._synced >= FSYNC_EVERY_S:   # on disk (power loss) at most a second later
-            os.fsync(self._fh.fileno())
-            self._synced = now
-
-    def close(self, rows: list[dict[str, str]] | None = None) -> None:
-        self._fh.close()
-        if rows is not None:
-            self._write_all(rows)
-
-
-# --- progress -----------------------------------------------------------------------
-def _hms(s: float) -> str:
-    s = int(round(s))
-    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
-
-
-class Progress:
-    """`[#####.....] 12/40 30% 0:05 elapsed, ETA 0:12` on stderr.
-
-    Redrawn in place when the stream is a terminal; otherwise one line per
-    10 % of the runs (logs stay short).
-    """
-
-    def __init__(self, total: int, stream: TextIO | None = None, label: str = "runs"):
-        self.total, self.done, self.errors, self.label = total, 0, 0, label
-        self.stream = sys.stderr if stream is None else stream
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.t0 = time.perf_counter()
-        self._decile = 0
-
-    def line(self) -> str:
-        el = time.perf_counter() - self.t0
-        frac = self.done / self.total if self.total else 1.0
-        bar = "#" * int(24 * frac)
-        eta = _hms(el / self.done * (self.total - self.done)) if self.done else "?"
-        err = f", {self.errors} failed" if self.errors else ""
-        return (f"[{bar:<24}] {self.done}/{self.total} {self.label} {100 * frac:3.0f}%  "
-                f"{_hms(el)} elapsed, ETA {eta}{err}")
-
-    def update(self, failed: bool = False) -> None:
-        self.done += 1
-        self.errors += bool(failed)
-        if self.tty:
-            self.stream.write("\r" + self.line() + "\x1b[K")
-            if self.done == self.total:
-                self.stream.write("\n")
-        else:
-            decile = int(10 * self.done / self.total) if self.total else 10
-            if decile > self._decile or self.done == self.total:
-                self._decile = decile
-                self.stream.write(self.line() + "\n")
-        self.stream.flush()
 
 
 # --- running a study ------------------------------------------------------------------
@@ -494,105 +242,6 @@ class StudySummary:
                 f"{self.executed} simulated, {self.reused} reused from the previous table; "
                 f"{self.wall_s:.1f} s wall\n"
                 f"table   {self.table}\nreport  {self.report}")
-
-
-def finished_cells(rows: list[dict[str, str]]) -> dict[str, dict[str, str]]:
-    """Result cells of the rows that need no rerun (status ok or not_started), by scenario hash."""
-    return {r["scenario_hash"]: {c: r[c] for c in RESULT_COLUMNS}
-            for r in rows if r["scenario_hash"] and r["status"] in ("ok", "not_started")}
-
-
-def execute_runs(runs: list[Run], table: Path, workers: int | None = None, scheduler: str | None = None,
-                 resume: bool = False, progress: TextIO | None = None, evaluator: str | None = None,
-                 done: dict[str, dict[str, str]] | None = None, bar: Progress | None = None,
-                 ) -> tuple[list[dict[str, str]], int, int]:
-    """Execute runs into the results table ``table``; ``(rows in run order, simulated, reused)``.
-
-    The table is rewritten with the rows known at the start, then appended (and flushed) per
-    finished run, and rewritten sorted at the end; an interruption leaves every finished row.
-    ``resume``: the table's ok / not_started rows whose hash belongs to a run are reused, the
-    rest (failed rows included) run again. ``done`` (scenario hash -> result cells) is a cache
-    the caller keeps across calls: read, and updated with every outcome (failed ones too).
-    ``evaluator``: "module:function" run instead of the twin on each resolved scenario (see
-    executors.run_tree). ``bar``: a progress bar to advance (default: a new one over these runs).
-    """
-    from . import executors
-    done = {} if done is None else done
-    log = sys.stderr if progress is None else progress
-    previous: list[dict[str, str]] = []
-    if resume and table.is_file():
-        previous, damaged = scan_table(table)
-        if damaged:                             # keep the original before the table is rewritten
-            outdir.copy_aside(table, table.with_name(table.name + ".damaged"))
-            print(damage_note(table, damaged), file=log)
-    from_table = finished_cells(previous)
-    known = {**from_table, **done}
-
-    by_hash: dict[str, list[Run]] = {}
-    rows: dict[int, dict[str, str]] = {}
-    for run in runs:
-        if not run.hash:
-            rows[run.index] = {**run.key_cells(), **{c: "" for c in RESULT_COLUMNS},
-                               "status": "error", "error": run.error}
-        elif run.hash in known:
-            rows[run.index] = {**run.key_cells(), **known[run.hash]}
-        else:
-            by_hash.setdefault(run.hash, []).append(run)
-    reused = sum(1 for r in runs if r.hash in from_table and r.hash not in done)
-    wanted = {r.hash for r in runs}
-    if resume:
-        stale = sum(1 for r in previous if r["scenario_hash"] not in wanted)
-        print(f"resume: {reused} of {len(runs)} runs already in {table}"
-              + (f"; {stale} old rows match no run of this study and are dropped" if stale else ""),
-              file=log)
-    done.update({h: cells for h, cells in from_table.items() if h in wanted})
-
-    writer = TableWriter(table, list(rows.values()))
-    bar = Progress(len(by_hash), progress) if bar is None else bar
-    executed = 0
-
-    def on_done(h: str, outcome: dict) -> None:
-        nonlocal executed
-        executed += 1
-        cells = {**result_cells(outcome), "scenario_hash": h}       # failed runs keep their scenario's hash
-        done[h] = cells
-        for run in by_hash[h]:
-            rows[run.index] = {**run.key_cells(), **cells}
-            writer.append(rows[run.index])
-        bar.update(failed=cells["status"] == "error")
-
-    tasks = [(h, rs[0].tree) for h, rs in by_hash.items()]      # in run order (dicts keep insertion order)
-    try:
-        executors.execute(tasks, on_done, workers=workers, scheduler=scheduler, evaluator=evaluator)
-    except BaseException:
-        writer.close()            # what finished stays in the table; --resume picks up from there
-        raise
-    final = [rows[i] for i in sorted(rows)]
-    writer.close(final)
-    return final, executed, reused
-
-
-#: what a study's folder holds (checked against files hevtwin did not write before any run)
-STUDY_FILES = (TABLE, "report.md", "report.html", "versions.json")
-
-
-def claim_out(out: str | Path, force: bool = False, names=STUDY_FILES) -> Path:
-    """The output folder of a batch command, claimed before any run (twin/outdir.claim)."""
-    return outdir.claim(out, force=force, names=names)
-
-
-@contextmanager
-def folder_locked(out: Path, progress: TextIO | None = None):
-    """Hold the output folder's lock (``.study.lock``, lock.py) for the block: a second study,
-    sensitivity run or search on the same folder stops with one line; a stale lock is taken over."""
-    lock = FolderLock(out).acquire()
-    try:
-        if lock.taken_over is not None:
-            print(f"study: took over the stale lock of PID {lock.taken_over} (that study is gone)",
-                  file=sys.stderr if progress is None else progress)
-        yield lock
-    finally:
-        lock.release()
 
 
 def default_out(study_path: str | Path) -> Path:
@@ -617,12 +266,7 @@ def run_study(path: str | Path, out: str | Path | None = None, workers: int | No
         final, executed, reused = execute_runs(runs, table, workers=workers, scheduler=scheduler, resume=resume,
                                                progress=progress)
         return _summarise(study, out, table, final, executed, reused, report, t_start,
-                          workers=1 if scheduler else (workers or _default_workers()))
-
-
-def _default_workers() -> int:
-    from .executors import default_workers
-    return default_workers()
+                          workers=1 if scheduler else (workers or default_workers()))
 
 
 def _summarise(study: Study, out: Path, table: Path, final: list[dict[str, str]], executed: int, reused: int,

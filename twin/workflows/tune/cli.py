@@ -7,7 +7,7 @@ import sys
 
 from twin.errors import ScenarioError
 from twin.outdir import claim
-from twin.workflows.run.cli import add_force_argument
+from twin.workflows.options import add_force_argument
 
 from .ladder import INTEGRATOR_ORDER, LADDERS, REFERENCE_INTEGRATOR, REFERENCE_STEP_S, base_setting, reference_setting
 from .measures import _fmt_err

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from twin.workflows.run.cli import add_force_argument
+from twin.workflows.options import add_force_argument
 
 
 def cmd_validate(args) -> int:

@@ -129,7 +129,8 @@ def _key(row: dict) -> tuple:
 
 def _regression(out_dir: Path, quick: bool, update: bool) -> list[Check]:
     from twin import api
-    from twin.workflows.study.study import read_table, run_study
+    from twin.workflows.runs.table import read_table
+    from twin.workflows.study.study import run_study
     rows = []
     base = api.run(BASELINE).metrics
     rows.append({"study": "baseline", "factor": "", "value": "", "point": "", "status": base["status"],

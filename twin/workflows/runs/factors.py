@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from twin.errors import ScenarioError
-from twin.scenario import Scenario, _flatten, validate_key
+from twin.scenario import Scenario, _flatten, read_toml, validate_key
 
 FACTOR_FIELDS = ("range", "log", "values", "offset")
 
@@ -59,13 +59,22 @@ def _fmt(v: Any) -> str:
     return f"{v:g}" if isinstance(v, (int, float)) else str(v)
 
 
+def check_top_keys(path: Path, tree: dict, known: tuple[str, ...], what: str = "study") -> None:
+    """No unknown top-level key; name, title, description and base are strings."""
+    unknown = [k for k in tree if k not in known]
+    if unknown:
+        fail(path, f"unknown {what} key '{unknown[0]}' (known: {', '.join(known)})")
+    for k in ("name", "title", "description", "base"):
+        if k in tree and not isinstance(tree[k], str):
+            fail(path, f"'{k}' must be a string")
+
+
 def fail(path: Path, msg: str):
     raise ScenarioError(f"{path}: {msg}")
 
 
 def read_spec(path: str | Path, known: tuple[str, ...], what: str) -> tuple[Path, dict]:
     """The spec file's TOML tree; an unknown top-level key is an error naming it."""
-    from twin.workflows.study.study import check_top_keys, read_toml
     path = Path(path)
     tree = read_toml(path, what)
     check_top_keys(path, tree, known, "spec")

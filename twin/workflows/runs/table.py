@@ -1,0 +1,194 @@
+"""The results table of a batch of runs: its columns, one row's cells, reading it back with a
+damage scan (a half-written last line, a garbled row), and the writer that appends a row per
+finished run (twin/outdir.py: a file hevtwin wrote, replaced atomically)."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from twin import outdir
+from twin.errors import HevtwinError
+
+POINT_KEY = "operating_point.name"
+
+# --- the results table -------------------------------------------------------
+KEY_COLUMNS = ["run", "study", "factor", "value", "point", "overrides"]
+METRIC_COLUMNS = ["j_max", "t_start", "t0", "tf", "t_release", "j_rms", "a_v_initial", "a_v_min_window",
+                  "jerk_filter_Hz", "sim_time_s"]
+TIMING_COLUMNS = ["wall_s", "sim_wall_s", "real_time_factor"]     # differ between reruns
+RESULT_COLUMNS = ["status", "message", "error", *METRIC_COLUMNS, "metrics_other", "scenario_hash",
+                  *TIMING_COLUMNS]
+COLUMNS = KEY_COLUMNS + RESULT_COLUMNS
+TABLE = "results.csv"
+_NAMED_METRICS = set(METRIC_COLUMNS) | {"status", "message", "scenario_hash", "wall_s", "real_time_factor"}
+
+
+def cell(v: Any) -> str:
+    """A value as a table cell (floats in their shortest round-trip form)."""
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)            # shortest round-trip form: bit-identical on reading back
+    if isinstance(v, (dict, list)):
+        return json.dumps(v, sort_keys=True, ensure_ascii=False)
+    return str(v)
+
+
+def result_cells(outcome: dict) -> dict[str, str]:
+    """The result columns of a row from a worker outcome (see executors.run_tree)."""
+    m = outcome.get("metrics")
+    cells = {c: "" for c in RESULT_COLUMNS}
+    cells["wall_s"] = cell(outcome.get("wall_s"))
+    if m is None:
+        cells["status"] = "error"
+        cells["error"] = outcome.get("error") or "unknown error"
+        return cells
+    cells["status"] = str(m.get("status", ""))
+    cells["message"] = " ".join(str(m.get("message") or "").split())
+    for c in METRIC_COLUMNS:
+        cells[c] = cell(m.get(c))
+    cells["metrics_other"] = cell({k: v for k, v in m.items() if k not in _NAMED_METRICS})
+    cells["scenario_hash"] = cell(m.get("scenario_hash"))
+    cells["sim_wall_s"] = cell(m.get("wall_s"))
+    cells["real_time_factor"] = cell(m.get("real_time_factor"))
+    return cells
+
+
+_STATUSES = ("ok", "not_started", "error")
+_HASH_CHARS = set("0123456789abcdef")
+
+
+def _row_problem(fields: list[str]) -> str | None:
+    """Why one parsed line is not a complete row of this table (None: it is)."""
+    if len(fields) != len(COLUMNS):
+        return f"{len(fields)} of {len(COLUMNS)} fields"
+    r = dict(zip(COLUMNS, fields))
+    if not r["run"].isdigit():
+        return f"run {r['run'][:20]!r}"
+    if r["status"] not in _STATUSES:
+        return f"status {r['status'][:20]!r}"
+    h = r["scenario_hash"]
+    if (h or r["status"] != "error") and not (len(h) == 16 and set(h) <= _HASH_CHARS):
+        return f"scenario_hash {h[:20]!r}"
+    try:
+        for c in ("value", "overrides") + (("metrics_other",) if r["metrics_other"] else ()):
+            json.loads(r[c])
+        for c in METRIC_COLUMNS + TIMING_COLUMNS:
+            if r[c]:
+                float(r[c])
+    except ValueError:
+        return f"column {c} unreadable"
+    return None
+
+
+def scan_table(path: Path) -> tuple[list[dict[str, str]], list[str]]:
+    """(complete rows, damaged lines) of a results table.
+
+    A row is complete when its line ends with a newline, has every column and
+    its cells read back (run index, status, hash, numbers, JSON); anything
+    else (a run cut off by a crash mid-write, a truncated or garbled file) is
+    a damaged line, described as ``"line N: why"``. A header of another
+    version is an error (the rows cannot be reused).
+    """
+    text = path.read_bytes().decode("utf-8", errors="replace")
+    lines = text.split("\n")                 # the last item: what follows the last newline
+    tail = lines.pop()
+    header = next(csv.reader([lines[0]]), []) if lines else COLUMNS
+    damaged = []
+    if header != COLUMNS:
+        if header and all(h.isidentifier() and h.islower() for h in header):
+            raise HevtwinError(f"{path}: its columns are not this version's; run the study again without --resume")
+        damaged.append("line 1: header damaged")          # the rows are still read by position
+    rows = []
+    for n, line in enumerate(lines[1:], start=2):
+        if not line:
+            continue
+        try:
+            fields = next(csv.reader([line]))
+        except csv.Error:
+            fields = []
+        why = _row_problem(fields)
+        if why:
+            damaged.append(f"line {n}: {why}")
+        else:
+            rows.append(dict(zip(COLUMNS, fields)))
+    if tail:
+        damaged.append(f"line {len(lines) + 1}: cut off (no end of line)")
+    if not lines and not tail:
+        damaged.append("empty file")
+    return rows, damaged
+
+
+def read_table(path: Path) -> list[dict[str, str]]:
+    """The complete rows of a results table (damaged lines, e.g. a half-written last one, are skipped;
+    :func:`scan_table` says which)."""
+    return scan_table(path)[0]
+
+
+def damage_note(path: Path, damaged: list[str]) -> str:
+    """One line on the damaged part of a table kept aside in ``<table>.damaged``."""
+    shown = "; ".join(damaged[:3]) + (f"; ... {len(damaged) - 3} more" if len(damaged) > 3 else "")
+    return (f"resume: {path} has {len(damaged)} damaged line{'s' if len(damaged) != 1 else ''} ({shown}); "
+            f"the original is kept as {path.name}.damaged and their runs are run again")
+
+
+FSYNC_EVERY_S = 1.0
+
+
+class TableWriter:
+    """Appends rows as they come (flushed per row, fsync'd at most every FSYNC_EVERY_S); rewrites
+    the file sorted at the end."""
+
+    def __init__(self, path: Path, rows: list[dict[str, str]]):
+        self.path = path
+        self._write_all(rows)
+        self._fh = path.open("a", newline="", encoding="utf-8")
+        self._w = csv.DictWriter(self._fh, COLUMNS, lineterminator="\n")
+        self._synced = time.monotonic()
+
+    def _write_all(self, rows):
+        with outdir.replacing(self.path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
+            w = csv.DictWriter(fh, COLUMNS, lineterminator="\n")
+            w.writeheader()
+            w.writerows(sorted(rows, key=lambda r: int(r["run"])))
+
+    def append(self, row: dict[str, str]) -> None:
+        self._w.writerow(row)
+        self._fh.flush()                   # a crash of this process loses no finished row
+        now = time.monotonic()
+        if now - self._synced >= FSYNC_EVERY_S:   # on disk (power loss) at most a second later
+            os.fsync(self._fh.fileno())
+            self._synced = now
+
+    def close(self, rows: list[dict[str, str]] | None = None) -> None:
+        self._fh.close()
+        if rows is not None:
+            self._write_all(rows)
+
+
+def output_value(row: dict[str, str], output: str, end_time_s: float) -> tuple[float, bool]:
+    """(value, censored) of one output of a results row; nan where the run gives none."""
+    if row["status"] not in ("ok", "not_started"):
+        return math.nan, False
+    if output == "t_start" and row["status"] == "not_started":
+        t0 = _float(row.get("t0"))
+        return (end_time_s - t0 if math.isfinite(t0) else math.nan), True
+    if output in METRIC_COLUMNS:
+        return _float(row.get(output)), False
+    other = json.loads(row["metrics_other"]) if row.get("metrics_other") else {}
+    return _float(other.get(output)), False
+
+
+def _float(v: Any) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return math.nan
+    return x
