@@ -50,3 +50,21 @@ def set_pressure(mbs, obj: int, pressure_Pa: float, brake: dict) -> None:
     mbs.SetObjectParameter(obj, "fStaticFrictionOffset", static - slide)
     # a pack with no capacity transmits nothing: switch it off (saves stick/slip iterations)
     mbs.SetObjectParameter(obj, "activeConnector", static > 0.0)
+
+
+class HydraulicPressure:
+    """Line pressure following its command through a first-order lag (exact per step)."""
+
+    def __init__(self, brk: dict, initial_Pa: float):
+        self.brk = brk
+        self.value = self.cmd = initial_Pa
+        self.t = 0.0
+
+    def advance(self, t: float) -> bool:
+        """Advance to time t; returns True if the pressure changed noticeably."""
+        if abs(self.value - self.cmd) < 1.0:
+            self.t = t
+            return False
+        self.value = pressure_after_Pa(self.value, self.cmd, t - self.t, self.brk)
+        self.t = t
+        return True

@@ -71,6 +71,9 @@ class CylinderEngine(EngineData, MotoringMaps):
     (test hooks; all on by default).
     """
 
+    RIPPLE = True           # bodies.engine_model.EngineModel: stepped with the crank every solver step
+    ignored_keys: tuple[str, ...] = ()
+
     def __init__(self, engine: dict, *, coolant_temp_C: float, manifold_pressure_kPa: float,
                  ivc_deg: float, initial_crank_angle_deg: float, ert_ratio: float,
                  heat_transfer: bool = True, gas_exchange: bool = True, blowby: bool = True):
@@ -131,8 +134,9 @@ class CylinderEngine(EngineData, MotoringMaps):
         return self.gas_exchange and (phi - self.ivo_rad) % FOUR_PI < self.i_dur_rad
 
     # -- firing -----------------------------------------------------------
-    def fire(self, torque_demand_Nm: float) -> None:
-        """Switch combustion on: every cylinder fires from its next start of combustion (next firing TDC).
+    def fire(self, torque_demand_Nm: float, t_s: float | None = None) -> None:
+        """Switch combustion on: every cylinder fires from its next start of combustion (next firing
+        TDC), whatever the ECU sample ``t_s`` was.
 
         A cylinder already inside its combustion window waits for the next cycle.
         """
@@ -279,6 +283,11 @@ class CylinderEngine(EngineData, MotoringMaps):
         N·m·s/rad]: the torque near that point is T + K·(theta - theta_1) + D·(omega - omega_1)."""
         der = self._st[_DER]
         return float(der[0]), float(der[1])
+
+    def linearisation_view(self):
+        """The live array behind :meth:`linearisation` ([K, D], updated in place by every step): for
+        a hot path that reads it each step without a call."""
+        return self._st[_DER]
 
     def _advance_again(self, th1, omega, dt, alpha, t) -> float:
         """The rare outcomes of _advance: a combustion starts (size its heat here, then step),

@@ -44,8 +44,10 @@ def net_torque_Nm(t_s, omega_rad_s, coef, band_rad_s, tau_s, fired, t_fire_s, de
 
 
 class MeanEngine:
-    """Cycle-averaged engine. The ripple of the firing/compression pulses is absent."""
+    """Cycle-averaged engine. The ripple of the firing/compression pulses is absent
+    (bodies.engine_model.EngineModel with RIPPLE = False)."""
 
+    RIPPLE = False
     ignored_keys = ("engine.ert_ratio", "engine.initial_crank_angle_deg", "engine.ivc_deg")
 
     def __init__(self, engine: dict, *, coolant_temp_C: float, manifold_pressure_kPa: float, **_unused):
@@ -93,6 +95,13 @@ class MeanEngine:
 
     def _motoring(self, w: float) -> float:
         return motoring_torque_Nm(w, self._coef, self._band)
+
+    def build_maps(self) -> None:
+        """Nothing to build: the motoring torque is a closed-form law."""
+
+    def diagnostics(self) -> None:
+        """No in-cylinder state to report."""
+        return None
 
     def fire(self, torque_demand_Nm: float, t_s: float | None = None) -> None:
         """Ignite at t_s (default: the time of the last torque evaluation)."""

@@ -146,3 +146,25 @@ def rigid_velocities(geo: GearGeometry, w_ring: float, w_carrier: float) -> dict
         w[pb] = w_carrier + phi_b
         w[pa] = w_carrier + phi_a
     return w
+
+
+def add_meshes_to_exudyn(mbs, nodes: list[int], meshes: list, fuse: bool = True) -> list[int]:
+    """The gear meshes in Exudyn: each a 3-coordinate spring-damper (gear, gear, carrier) along its
+    line of action, stiffness k·g·gᵀ and damping c·g·gᵀ (:func:`mesh_matrices`); with ``fuse`` the
+    twelve are summed into one native ObjectGenericODE2 over the gear-set nodes (same equations,
+    one item: faster). ``nodes``: the Node1D of every DOF (bodies.layout order). Returns the objects."""
+    import exudyn as exu
+    from exudyn.itemInterface import ObjectGenericODE2
+
+    from .layout import GEARSET_DOFS
+    objects = []
+    for group in ([meshes] if fuse else [[m] for m in meshes]):
+        K, C = mesh_matrices(group)
+        idx = [INDEX[d] for d in GEARSET_DOFS if np.any(K[INDEX[d]] != 0.0)]
+        objects.append(mbs.AddObject(ObjectGenericODE2(
+            name="meshes" if fuse else f"mesh {group[0].name}",
+            nodeNumbers=[nodes[i] for i in idx],
+            massMatrix=exu.MatrixContainer(np.zeros((len(idx), len(idx)))),
+            stiffnessMatrix=exu.MatrixContainer(K[np.ix_(idx, idx)]),
+            dampingMatrix=exu.MatrixContainer(C[np.ix_(idx, idx)]))))
+    return objects

@@ -10,67 +10,21 @@ spring-damper force to ground (a function of time and crank speed, evaluated in 
 """
 from __future__ import annotations
 
-import math
-
 import exudyn as exu
 import numpy as np
 from exudyn.itemInterface import (CoordinateSpringDamper, LoadCoordinate, MarkerNodeCoordinate,
-                                  Node1D, NodePointGround, ObjectGenericODE2,
+                                  Node1D, NodePointGround,
                                   ObjectRotationalMass1D, SensorLoad, SensorNode)
 
-from bodies import brake, tds, vehicle
-from bodies.layout import DOFS, GEARSET_DOFS, INDEX
+from bodies import brake, gearset, tds, vehicle
+from bodies.brake import HydraulicPressure
+from bodies.motor_lag import LaggedTorque
+from bodies.layout import DOFS, INDEX
 
 from .parameters import PlantParams
 
 exu.config.suppressWarnings = True
 _POS, _VEL = exu.OutputVariableType.Coordinates, exu.OutputVariableType.Coordinates_t
-
-
-class LaggedTorque:
-    """First-order torque response to a piecewise-constant command, exact in time:
-    T(t) = T_cmd + (T_k - T_cmd)·exp(-(t - t_k)/tau) since the last command at t_k.
-
-    The expression is an Exudyn *symbolic* load function (evaluated in C++); its three
-    parameters are symbolic variables that ``command`` updates at each ECU sample.
-    """
-
-    _count = 0
-
-    def __init__(self, tau_s: float, initial_Nm: float = 0.0):
-        LaggedTorque._count += 1
-        self.prefix = f"lag{LaggedTorque._count}_"        # unique per instance: variables are global
-        self.tau = tau_s
-        self.cmd = self.t_k_val = initial_Nm
-        self.t_k = 0.0
-        self._publish()
-
-    def value(self, t: float) -> float:
-        return self.cmd + (self.t_k_val - self.cmd) * math.exp(-(t - self.t_k) / self.tau)
-
-    def command(self, t: float, cmd_Nm: float) -> None:
-        self.t_k_val = self.value(t)
-        self.t_k = t
-        self.cmd = cmd_Nm
-        self._publish()
-
-    def _publish(self) -> None:
-        var = exu.symbolic.variables
-        var.Set(self.prefix + "cmd", self.cmd)
-        var.Set(self.prefix + "Tk", self.t_k_val)
-        var.Set(self.prefix + "tk", self.t_k)
-
-    def attach(self, mbs, load: int):
-        """Install the symbolic load function on ``load``; returns it (keep it alive)."""
-        from exudyn.advancedUtilities import CreateSymbolicUserFunction
-        get, esym, pre, tau = exu.symbolic.variables.Get, exu.symbolic, self.prefix, self.tau
-
-        def uf(mbs_, t, load_):
-            return get(pre + "cmd") + (get(pre + "Tk") - get(pre + "cmd")) * esym.exp(-(t - get(pre + "tk")) / tau)
-
-        sym = CreateSymbolicUserFunction(mbs, uf, "loadUserFunction", load)
-        mbs.SetLoadParameter(load, "loadUserFunction", sym)
-        return sym
 
 
 class LinearInStep:
@@ -219,24 +173,6 @@ class MeanEngineTorque:
         self._old = []
 
 
-class HydraulicPressure:
-    """Line pressure following its command through a first-order lag (exact per step)."""
-
-    def __init__(self, brk: dict, initial_Pa: float):
-        self.brk = brk
-        self.value = self.cmd = initial_Pa
-        self.t = 0.0
-
-    def advance(self, t: float) -> bool:
-        """Advance to time t; returns True if the pressure changed noticeably."""
-        if abs(self.value - self.cmd) < 1.0:
-            self.t = t
-            return False
-        self.value = brake.pressure_after_Pa(self.value, self.cmd, t - self.t, self.brk)
-        self.t = t
-        return True
-
-
 class ExudynPlant:
     """The mechanical plant in Exudyn. Inputs: engine object, motor torques, brake command."""
 
@@ -259,21 +195,7 @@ class ExudynPlant:
         m_ground = mbs.AddMarker(MarkerNodeCoordinate(nodeNumber=n_ground, coordinate=0))
         M = self.markers
 
-        # Gear meshes: each a 3-coordinate spring-damper (gear, gear, carrier) along its line of
-        # action, stiffness k·g·gᵀ and damping c·g·gᵀ; by default the twelve are summed into one
-        # native GenericODE2 over the gear-set nodes (same equations, one item: faster).
-        self.mesh_objects = []
-        groups = [p.meshes] if fuse_meshes else [[m] for m in p.meshes]
-        for group in groups:
-            from bodies.gearset import mesh_matrices
-            K, C = mesh_matrices(group)
-            idx = [INDEX[d] for d in GEARSET_DOFS if np.any(K[INDEX[d]] != 0.0)]
-            self.mesh_objects.append(mbs.AddObject(ObjectGenericODE2(
-                name="meshes" if fuse_meshes else f"mesh {group[0].name}",
-                nodeNumbers=[self.nodes[i] for i in idx],
-                massMatrix=exu.MatrixContainer(np.zeros((len(idx), len(idx)))),
-                stiffnessMatrix=exu.MatrixContainer(K[np.ix_(idx, idx)]),
-                dampingMatrix=exu.MatrixContainer(C[np.ix_(idx, idx)]))))
+        self.mesh_objects = gearset.add_meshes_to_exudyn(mbs, self.nodes, p.meshes, fuse=fuse_meshes)
         for s in p.springs:  # force k·(q_j - q_i): +f on q_i, -f on q_j
             mbs.AddObject(CoordinateSpringDamper(markerNumbers=[M[s.i], M[s.j]], stiffness=s.k,
                                                  damping=s.c))
@@ -298,9 +220,10 @@ class ExudynPlant:
         # as a symbolic spring-damper force to ground that the solver evaluates at every Newton
         # iterate ("implicit": no per-step Python; its parameters change only at firing); with
         # "explicit" its value at the step's end from the speed at its start is set per step.
-        self.engine_ripple = None if hasattr(engine, "torque_at") else LinearInStep(initial_Nm=0.0)
+        self.engine_ripple = LinearInStep(initial_Nm=0.0) if engine.RIPPLE else None
         self._engine_t_end = None
         self._engine_updater = None
+        self.mean_torque = None          # the mean engine's implicit torque item (_add_mean_engine)
         self.engine_torque_Nm = 0.0      # engine torque at the end of the present step (outputs)
         if engine_coupling not in ("implicit", "explicit"):
             raise ValueError(f"engine_coupling must be 'implicit' or 'explicit', got {engine_coupling!r}")
@@ -432,7 +355,7 @@ class ExudynPlant:
         if self.engine_substep_deg > 0.0:
             step = engine.substep_stepper(self.engine_substep_deg)
         else:
-            step = engine.float_stepper() if hasattr(engine, "float_stepper") else engine.step
+            step = engine.float_stepper()
         ripple, var_set = self.engine_ripple, exu.symbolic.variables.Set
         pre = ripple.prefix
         k_t0, k_h, k_T0, k_T1 = pre + "t0", pre + "h", pre + "T0", pre + "T1"
@@ -454,8 +377,7 @@ class ExudynPlant:
 
         if not self.engine_implicit:
             return update_ripple
-        from bodies.cylinder.state import _DER
-        der = engine._st[_DER]
+        der = engine.linearisation_view()
         lp = self.engine_lin_prefix
         k_K, k_D, k_th, k_w = lp + "K", lp + "D", lp + "th", lp + "w"
 
@@ -473,7 +395,7 @@ class ExudynPlant:
         to this system (a cycle through C++ that the garbage collector cannot break)."""
         mbs = self.mbs
         mbs.SetPreStepUserFunction(0)
-        if getattr(self, "mean_torque", None) is not None:
+        if self.mean_torque is not None:
             self.mean_torque.detach()
         for ld in self.loads.values():
             mbs.SetLoadParameter(ld, "loadUserFunction", 0)

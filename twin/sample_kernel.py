@@ -24,11 +24,14 @@ from bodies import dc_bus_kernel as _bus
 from bodies import vehicle
 from bodies.jit import compile_kernels
 from bodies.layout import INDEX
+from bodies.motor_lag import lagged_torque_Nm
+from bodies.vehicle import road_torque_Nm
 from controllers import ecu_kernel as _ecu
 
 LOG_KEYS = ("t", "stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "b1_pressure_Pa", "alpha_e_des",
             "t_eng_used", "alpha_e_meas", "t_brake", "P_bus_W", "P_mg1_W", "P_mg2_W", "u_dc_V", "i_batt_A",
             "soc_pct", "P_charge_limit_W", "P_discharge_limit_W")
+_lag, _road = lagged_torque_Nm, road_torque_Nm      # the laws (compiled by _build)
 MEASURED = ("engine", "mg1", "mg2", "vehicle", "carrier", "ring")
 
 # --- parameter vector: this header, then the DC bus's and the ECU's vectors ---
@@ -62,13 +65,11 @@ def sample(t, v, p_b1, t_brake, th_np, S, P, L, row):
     # vehicle.RoadLoad at the measured vehicle speed (aero + rolling + grade)
     road = 0.0
     if P[C_ROAD_ON] != 0.0:
-        kv = P[C_KV]
-        vv = w_v * kv
-        road = -((P[C_AERO] * vv * vv + P[C_ROLL]) * math.tanh(vv / P[C_BAND]) + P[C_GRADE]) * kv
-    # the motors' actual torques: plant.LaggedTorque.value
+        road = _road(w_v, P[C_KV], P[C_AERO], P[C_ROLL], P[C_GRADE], P[C_BAND])
+    # the motors' actual torques (bodies.motor_lag.LaggedTorque.value)
     cmd1, cmd2 = S[L_CMD1], S[L_CMD2]
-    a1 = cmd1 + (S[L_TK1] - cmd1) * math.exp(-(t - S[L_T1]) / P[C_TAU1])
-    a2 = cmd2 + (S[L_TK2] - cmd2) * math.exp(-(t - S[L_T2]) / P[C_TAU2])
+    a1 = _lag(t, cmd1, S[L_TK1], S[L_T1], P[C_TAU1])
+    a2 = _lag(t, cmd2, S[L_TK2], S[L_T2], P[C_TAU2])
     Pb = P[int(P[C_BUS]):int(P[C_ECU])]
     Pe = P[int(P[C_ECU]):]
     Sb = S[S_BUS:S_ECU]
@@ -81,7 +82,7 @@ def sample(t, v, p_b1, t_brake, th_np, S, P, L, row):
     if err:
         return 1, 0.0, 0.0, 0.0, 0.0, False, 0, False, 0.0, 0.0
     Sb[:] = Wb
-    # plant.LaggedTorque.command
+    # bodies.motor_lag.LaggedTorque.command
     S[L_CMD1], S[L_TK1], S[L_T1] = c1, a1, t
     S[L_CMD2], S[L_TK2], S[L_T2] = c2, a2, t
     r = L[row]
@@ -93,8 +94,10 @@ def sample(t, v, p_b1, t_brake, th_np, S, P, L, row):
 
 
 def _build():
-    global sample
+    global sample, _lag, _road
     import numba as _numba
+    _lag = _numba.njit(cache=True)(lagged_torque_Nm)
+    _road = _numba.njit(cache=True)(road_torque_Nm)
     sample = _numba.njit(cache=True)(sample)
 
 

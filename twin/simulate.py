@@ -184,8 +184,7 @@ class Simulation:
                              battery.power_limits_W, partial(battery_aware_limit, i1=p.lever.i1, i2=p.lever.i2,
                                                              rule=sc["battery.limit_rule"]))
         ecu.seq.release_time_s = cfg.release_time_s
-        if hasattr(engine, "build_maps"):
-            engine.build_maps()          # motoring + heat-release maps, before the clock starts
+        engine.build_maps()              # e.g. motoring + heat-release maps, before the clock starts
         q0, w0, t_mg = initial_state(p, v0, ring_demand)
         ecu.t_cmd = ecu.t_est = t_mg
         plant = self.plant = ExudynPlant(p, engine, mg1.torque_lag_s, mg2.torque_lag_s, q0, w0, t_mg,
@@ -430,13 +429,10 @@ class Simulation:
         """Ignition at the ECU sample t (the mean engine's lag starts at t; the crank-angle
         engine fires from each cylinder's next start of combustion)."""
         engine = self.engine
-        if hasattr(engine, "diagnostics"):
-            self.engine_info["peak_cylinder_pressure_cranking_MPa"] = \
-                engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
-        if hasattr(engine, "torque_value"):
-            engine.fire(self.sc["engine.ecvt_torque_Nm"], t)
-        else:
-            engine.fire(self.sc["engine.ecvt_torque_Nm"])
+        diag = engine.diagnostics()
+        if diag is not None:
+            self.engine_info["peak_cylinder_pressure_cranking_MPa"] = diag["peak_pressure_max_Pa"] / 1e6
+        engine.fire(self.sc["engine.ecvt_torque_Nm"], t)
 
     def _ecu_sample_fallback(self, t):
         """A sample the compiled chain does not finish: the objects take its state, the reference
@@ -645,9 +641,10 @@ class Simulation:
                        f"simulation.end_time_s = {self.end_cap:g} s")
         else:
             status, message = "ok", ""
-        ignored = list(getattr(engine, "ignored_keys", ()))
-        if hasattr(engine, "diagnostics"):
-            self.engine_info["peak_cylinder_pressure_MPa"] = engine.diagnostics()["peak_pressure_max_Pa"] / 1e6
+        ignored = list(engine.ignored_keys)
+        diag = engine.diagnostics()
+        if diag is not None:
+            self.engine_info["peak_cylinder_pressure_MPa"] = diag["peak_pressure_max_Pa"] / 1e6
         return RawRun(series=series, ecu_log=ecu_log, stage_start_s=dict(ecu.seq.stage_start_s),
                       status=status, message=message, sim_time_s=float(series["t"][-1]), wall_s=self.wall_s,
                       ignored_keys=ignored,
