@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from bodies.layout import N_DOF
-from twin import linear, parameters, simulate as S
+from twin import assembly as S, linear, parameters
 from twin.plant import ExudynPlant
 from twin.scenario import Scenario
 

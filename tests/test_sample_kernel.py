@@ -1,6 +1,6 @@
 """The compiled per-ECU-sample chain (twin.sample_kernel with bodies.dc_bus_kernel and
 controllers.ecu_kernel) against its plain-Python reference (the DcBus, Battery and ECU classes,
-Simulation._ecu_sample_reference): piece by piece on random in-range inputs, and whole runs (metrics,
+twin.sampler.ReferenceSampler): piece by piece on random in-range inputs, and whole runs (metrics,
 series and ECU log bit-identical), one-shot and step-wise."""
 import numpy as np
 import pytest
@@ -20,7 +20,7 @@ LIMITS = {"battery.charge_limit_kW": 15.0, "battery.discharge_limit_kW": 12.0}
 def _sim(over):
     sim = Simulation(api.load_scenario("scenarios/baseline.toml", over))
     sim.initialize()
-    assert sim._chain is not None
+    assert sim.sampler.chain is not None
     return sim
 
 
@@ -35,7 +35,7 @@ def _speeds(rng, mg1, mg2, u):
 
 def test_bus_kernel_is_the_python_bus():
     sim = _sim({"engine.model": "mean"})
-    bus, chain = sim.bus, sim._chain
+    bus, chain = sim.bus, sim.sampler.chain
     P = chain.P[int(chain.P[sample_kernel.C_BUS]):int(chain.P[sample_kernel.C_ECU])]
     S = np.zeros(dc_bus_kernel.STATE_SIZE)
     rng = np.random.default_rng(5)
@@ -82,7 +82,7 @@ def test_ecu_kernel_is_the_python_ecu(case):
     """Random measurements (all stages: release, B1 opening, cranking through the ignition speed,
     ECVT), random battery limits low enough for the limit search to run in many samples."""
     sim = _sim(ECU_CASES[case])
-    ecu, bus, chain = sim.ecu, sim.bus, sim._chain
+    ecu, bus, chain = sim.ecu, sim.bus, sim.sampler.chain
     P = chain.P[int(chain.P[sample_kernel.C_ECU]):]
     S = np.zeros(ecu_kernel.STATE_SIZE)
     ecu.seq.release_time_s = 0.02
@@ -125,7 +125,7 @@ def test_engine_maps_are_the_engines_own():
     the zero-speed band (numpy's tanh passed in) and beyond."""
     for model in ("cylinder", "mean"):
         sim = _sim({"engine.model": model})
-        chain = sim._chain
+        chain = sim.sampler.chain
         P = chain.P[int(chain.P[sample_kernel.C_ECU]):]
         for w in np.concatenate([np.linspace(-60.0, 60.0, 2001), np.linspace(-600.0, 900.0, 1001)]):
             w = float(w)

@@ -84,7 +84,7 @@ class Result:
         """Torque envelopes of both motors at the run's highest and lowest bus voltage, over the
         speed range the run used: {motor: {label: (speeds rad/s, max torques N·m)}} (for plots;
         computed on demand, not by every run)."""
-        from .simulate import make_motors
+        from .assembly import make_motors
         u = np.asarray(self.ecu_log["u_dc_V"])
         out = {}
         for name, motor in zip(("mg1", "mg2"), make_motors(self.scenario)):

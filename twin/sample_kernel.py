@@ -1,6 +1,6 @@
 """The simulator's per-ECU-sample chain in one compiled call (numba), beside its Python reference.
 
-``Simulation._ecu_sample`` (twin/simulate.py) runs every ECU sample: the road load at the
+``twin.sampler.CompiledSampler`` runs every ECU sample with it: the road load at the
 measured vehicle speed, the measured speeds' checks, the motors' actual (lagged) torques, the DC
 bus and battery (:mod:`bodies.dc_bus_kernel`), the ECU (:mod:`controllers.ecu_kernel`), the motors'
 new lag states and one row of the ECU log. :func:`sample` does all of it on numbers only and
@@ -101,7 +101,7 @@ def _build():
     sample = _numba.njit(cache=True)(sample)
 
 
-# HEVTWIN_PYTHON_ECU=1 (or a part interpreted): Simulation._ecu_sample_reference
+# HEVTWIN_PYTHON_ECU=1 (or a part interpreted): twin.sampler.ReferenceSampler
 COMPILED = _bus.COMPILED and _ecu.COMPILED and compile_kernels(
     "HEVTWIN_PYTHON_ECU", _build, "twin.sample_kernel (per-sample chain)")
 

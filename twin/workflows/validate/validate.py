@@ -54,7 +54,7 @@ def _kinematics() -> Check:
 
 def _modes() -> Check:
     from bodies.layout import N_DOF
-    from twin import linear, parameters, simulate as S
+    from twin import assembly as S, linear, parameters
     from twin.plant import ExudynPlant
     from twin.scenario import Scenario
     sc = Scenario.from_dict({"engine": {"model": "mean"}})

@@ -1,0 +1,91 @@
+"""The scenario's [solver] section applied to Exudyn, and the retry policy of a failed start.
+
+:func:`simulation_settings` is the one place that turns ``solver.*``, ``output.sample_time_s``
+and the end time into Exudyn's SimulationSettings; :func:`retry_settings` says what a start whose
+Newton solve failed is run again with (``solver.retry``; the loop is twin.simulate.simulate).
+"""
+from __future__ import annotations
+
+import exudyn as exu
+
+from .scenario import SCHEMA, Scenario
+
+SOLVERS = {
+    "generalized_alpha": exu.DynamicSolverType.GeneralizedAlpha,
+    "trapezoidal": exu.DynamicSolverType.TrapezoidalIndex2,
+    "rk44": exu.DynamicSolverType.RK44,
+}
+NEWTON_FAILURE = "solver did not converge"     # how a failed step's SimulationError begins (simulate retries it)
+
+
+def make_solver(integrator: str):
+    """Exudyn's step-wise solver object for an integrator name."""
+    if integrator == "rk44":
+        return exu.MainSolverExplicit()
+    return exu.MainSolverImplicitSecondOrder()
+
+
+def simulation_settings(sc: Scenario, end_time_s: float) -> exu.SimulationSettings:
+    """Exudyn's settings of a run to ``end_time_s`` (on the step grid) at the scenario's solver keys."""
+    h = sc["solver.step_s"]
+    ss = exu.SimulationSettings()
+    ti = ss.timeIntegration
+    ti.numberOfSteps = int(round(end_time_s / h))
+    ti.endTime = end_time_s
+    ti.verboseMode = 0
+    ti.generalizedAlpha.spectralRadius = sc["solver.spectral_radius"]
+    ti.generalizedAlpha.computeInitialAccelerations = True
+    ti.solverType = SOLVERS[sc["solver.integrator"]]      # what exu.SolveDynamic sets
+    if sc["solver.integrator"] == "trapezoidal":
+        ti.generalizedAlpha.useNewmark = True
+        ti.generalizedAlpha.useIndex2Constraints = True
+    ss.solutionSettings.writeSolutionToFile = False
+    ss.solutionSettings.sensorsWritePeriod = sc["output.sample_time_s"]
+    newton = ti.newton
+    newton.relativeTolerance = sc["solver.newton_relative_tolerance"]
+    newton.modifiedNewtonContractivity = sc["solver.newton_contractivity"]
+    newton.modifiedNewtonJacUpdatePerStep = sc["solver.newton_jacobian_every_step"]
+    newton.maxIterations = int(round(sc["solver.newton_max_iterations"]))
+    newton.useModifiedNewton = sc["solver.newton_modified"]
+    ss.displayStatistics = False
+    ss.displayComputationTime = False
+    return ss
+
+
+def retry_settings(sc: Scenario) -> list[dict]:
+    """The solver settings a start whose Newton solve failed is run again with, in order: full
+    Newton (a fresh Jacobian every iteration: modified Newton's kept Jacobian can fail at the B1
+    release's stick-slip switch), then full Newton at half the step -- unless half the step falls
+    below the scenario's smallest allowed ``solver.step_s``."""
+    fixes = [{"solver.newton_modified": False}]
+    half = sc["solver.step_s"] / 2
+    if half >= SCHEMA["solver.step_s"].lo:
+        fixes.append({"solver.newton_modified": False, "solver.step_s": half})
+    return fixes
+
+
+def with_retry(sc: Scenario, run_once):
+    """``run_once(sc)`` (a RawRun); if a step's Newton solve fails and ``solver.retry`` is on, again
+    with each of :func:`retry_settings` in turn: the RawRun then carries the scenario that ran and
+    what it needed (``scenario``, ``retry``)."""
+    from .errors import SimulationError
+    try:
+        return run_once(sc)
+    except SimulationError as exc:
+        if not (sc["solver.retry"] and str(exc).startswith(NEWTON_FAILURE)):
+            raise
+        first = str(exc)
+    fixes = retry_settings(sc)
+    for fix in fixes:
+        sc_fix = sc.with_overrides(fix)
+        try:
+            raw = run_once(sc_fix)
+        except SimulationError as exc:
+            if not str(exc).startswith(NEWTON_FAILURE):
+                raise
+            continue
+        raw.scenario, raw.retry = sc_fix, {"after": first, "with": fix}
+        return raw
+    tried = " and with ".join(("full Newton" if "solver.step_s" not in fix else f"h = {fix['solver.step_s']:g} s")
+                              for fix in fixes)
+    raise SimulationError(f"{first}; the retries with {tried} failed too")
