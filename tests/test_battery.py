@@ -9,6 +9,8 @@ from bodies import datafile
 from bodies.battery import Battery, bilinear
 from bodies.pmsm import PMSM
 
+pytestmark = pytest.mark.reference     # also run under the interpreted switch (test_interpreted_path.py)
+
 # docs/model.md §6 / Table 2 anchor: 52.3 kW charge, 78.8 kW discharge at 30 °C, 35 % SOC.
 ANCHOR = (52.3e3, 78.8e3)
 

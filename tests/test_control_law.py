@@ -6,6 +6,8 @@ from controllers import basic_control as bc
 from twin import parameters
 from twin.scenario import Scenario
 
+pytestmark = pytest.mark.reference     # also run under the interpreted switch (test_interpreted_path.py)
+
 LV = parameters.build(Scenario.from_dict({})).lever
 
 

@@ -9,6 +9,8 @@ from controllers import basic_control as bc
 from controllers.ecu import ECU, EcuConfig, FilteredDerivative, battery_aware_limit
 from functools import partial
 
+pytestmark = pytest.mark.reference     # also run under the interpreted switch (test_interpreted_path.py)
+
 MG1, MG2 = PMSM(datafile.load("mg1")), PMSM(datafile.load("mg2"))
 LV = bc.Lever(-3.1786, 2.3421, 4.044, 0.1888, 0.041, 0.0723)
 U = 300.0

@@ -4,6 +4,8 @@ import pytest
 
 from twin import api
 
+pytestmark = pytest.mark.reference     # also run under the interpreted switch (test_interpreted_path.py)
+
 
 @pytest.fixture(scope="module")
 def fine_run():

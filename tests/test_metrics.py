@@ -6,6 +6,8 @@ import pytest
 
 from twin import metrics
 
+pytestmark = pytest.mark.reference     # also run under the interpreted switch (test_interpreted_path.py)
+
 
 def test_jerk_of_slow_sine_is_its_derivative():
     t = np.arange(0, 2.0, 5e-4)

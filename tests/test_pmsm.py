@@ -7,6 +7,8 @@ import pytest
 from bodies import datafile
 from bodies.pmsm import PMSM
 
+pytestmark = pytest.mark.reference     # also run under the interpreted switch (test_interpreted_path.py)
+
 # the study's Table 1 (docs/model.md §2): maximum torques at low speed.
 PEAK = {"mg1": 96.0, "mg2": 246.0}
 

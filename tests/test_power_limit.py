@@ -7,7 +7,9 @@ import pytest
 from bodies import datafile
 from bodies.pmsm import PMSM
 from controllers.power_limit import (carrier_speed_rad_s, carrier_torque_Nm, limit_motor_torques,
-                                ring_torque_Nm, split_for)
+                                     ring_torque_Nm, split_for)
+
+pytestmark = pytest.mark.reference     # also run under the interpreted switch (test_interpreted_path.py)
 
 I1, I2 = -3.179, 2.342
 U_DC = 295.0

@@ -318,7 +318,7 @@ class ExudynPlant:
                                                   outputVariableType=exu.OutputVariableType.Coordinates_tt))
         for name, ld in self.loads.items():
             s[f"T_{name}"] = mbs.AddSensor(SensorLoad(loadNumber=ld, storeInternal=True))
-        if self.engine_correction is not None:      # T_engine = load - item force (Simulation._collect)
+        if self.engine_correction is not None:      # T_engine = load - item force (twin.recorder.collect_series)
             from exudyn.itemInterface import SensorObject
             s["f_engine_correction"] = mbs.AddSensor(SensorObject(
                 objectNumber=self.engine_correction, storeInternal=True,
