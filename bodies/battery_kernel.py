@@ -6,7 +6,7 @@ the same arithmetic, in the same order, as the pure functions of ``bodies.batter
 ``discharge_limit_W`` on the derated current limits) that :class:`bodies.battery.Battery` runs as
 its reference when ``HEVTWIN_PYTHON_ECU=1`` is set or numba is missing. One compiled call per new
 (SOC, T) -- the SOC moves every ECU sample -- instead of eight interpreted table brackets.
-``tests/test_battery_kernel.py`` checks compiled against the Python functions.
+``tests/equivalence/test_battery_kernel.py`` checks compiled against the Python functions.
 """
 from __future__ import annotations
 

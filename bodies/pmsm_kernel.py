@@ -6,7 +6,7 @@ order, as :meth:`bodies.pmsm.PMSM._ctx_uncached` and :meth:`bodies.pmsm.PMSM._lo
 copper, iron and inverter losses). That reference is what ``bodies.pmsm`` runs when
 ``HEVTWIN_PYTHON_PMSM=1`` is set or numba is missing; otherwise these functions are compiled at
 import (cache=True) and called once per context and once per torque (~1 us instead of ~10 us).
-``tests/test_pmsm_kernel.py`` checks compiled against the Python methods.
+``tests/equivalence/test_pmsm_kernel.py`` checks compiled against the Python methods.
 """
 from __future__ import annotations
 

@@ -15,7 +15,7 @@ bracketed false-position search is one compiled call). Each motor is passed as i
      mg1 envelope, mg2 envelope]
 
 ``HEVTWIN_PYTHON_ECU=1`` (or no numba, or motors that are not PMSMs, or a speed beyond the
-field-weakening limit) runs the Python reference instead. ``tests/test_power_limit_kernel.py``
+field-weakening limit) runs the Python reference instead. ``tests/equivalence/test_power_limit_kernel.py``
 checks the two against each other.
 """
 from __future__ import annotations

@@ -2,7 +2,7 @@
 ~1 s in every fresh process: each study worker, each `hevtwin run`).
 
 The same filter as ``scipy.signal.sosfiltfilt(butter(2, wn, output="sos"), x, padtype="even")``
-(tests/test_metrics.py checks the agreement to round-off):
+(tests/unit/test_metrics.py checks the agreement to round-off):
 
 * design: the analog prototype s² + √2·s + 1, pre-warped to the digital cut-off
   (K = tan(π·wn/2), wn the cut-off over the Nyquist frequency), bilinear transform, one biquad

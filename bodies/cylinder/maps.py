@@ -132,7 +132,7 @@ class MotoringMaps:
 
     def _friction_scalar(self, w_abs: float) -> float:
         """_friction_direct at one |w| >= 0 on Python floats (the same operations in the same order
-        as engine_friction.friction_torque_Nm · smooth_sign; tests/test_engine_cylinder.py checks
+        as engine_friction.friction_torque_Nm · smooth_sign; tests/unit/test_engine_cylinder.py checks
         that they agree exactly)."""
         c0, c1, c2, vf, disp = self._friction_scalar_k()
         n = w_abs * ef.RPM_PER_RAD_S / 1000.0

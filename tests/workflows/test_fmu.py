@@ -85,7 +85,7 @@ def test_fmpy_run_matches_hevtwin_run(at_release, reference, scenario):
         y = ref.series[col][inside]
         err = np.abs(np.interp(t[inside] + shift, r["time"], r[name]) - y).max() / np.ptp(y)
         # every trace within 1 % of its range over the whole start (the step-wise Simulation
-        # is the one-shot run to the bit, tests/test_stepper.py)
+        # is the one-shot run to the bit, tests/system/test_stepper.py)
         assert err < 0.01, name
 
 

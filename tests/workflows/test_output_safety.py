@@ -233,3 +233,11 @@ def test_fmu_output_checks(tmp_path):
         assert rc == 2 and message in err, err
     assert (tmp_path / "mine.fmu").read_bytes() == b"not an fmu of ours"
     assert list((tmp_path / "d").iterdir()) == []
+
+
+def test_fmu_without_pythonfmu_names_the_extra(tmp_path, monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "pythonfmu", None)        # import pythonfmu -> ImportError
+    rc, err = _call(["fmu", BASELINE, "--out", str(tmp_path / "x.fmu")], tmp_path)
+    assert rc == 2 and "pip install 'hevtwin[fmu]'" in err and len(_error_lines(err)) == 1
+    assert not (tmp_path / "x.fmu").exists()

@@ -16,7 +16,7 @@ NUMERIC = [k for k, f in SCHEMA.items() if f.kind is float]
 
 @pytest.fixture(autouse=True)
 def _root(monkeypatch):
-    monkeypatch.chdir(__import__("pathlib").Path(__file__).resolve().parents[1])
+    monkeypatch.chdir(__import__("pathlib").Path(__file__).resolve().parents[2])
 
 
 def ends(key):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SWITCH = {"HEVTWIN_PYTHON_ECU": "1", "HEVTWIN_PYTHON_PMSM": "1", "HEVTWIN_PYTHON_METRICS": "1"}
 
 

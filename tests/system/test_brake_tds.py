@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from bodies import brake, datafile, tds
-from tests.exudyn_rig import Rig
+from tests.system.exudyn_rig import Rig
 
 BRK = datafile.load("brake")
 TDS = tds.params(datafile.load("driveline")["tds"])

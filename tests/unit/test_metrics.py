@@ -62,6 +62,6 @@ def test_a_run_does_not_import_scipy_signal():
     import sys
     code = ("import sys; from twin import api; api.run('scenarios/baseline.toml', "
             "{'engine.model': 'mean', 'simulation.end_time_s': 0.3}); print('scipy.signal' in sys.modules)")
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root)
     assert out.stdout.strip().endswith("False")
