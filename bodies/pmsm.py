@@ -120,34 +120,6 @@ def phase_voltage_limit_V(u_dc_V, modulation_max):
     return modulation_max * u_dc_V / SQRT3
 
 
-def _feasible_root(h_dh, lo, hi, scale_h, scale_x):
-    """Root of an increasing h(x) on [lo, hi] with h(lo) <= 0 < h(hi), returned on the
-    feasible side (h <= 0). Newton steps from hi, safeguarded by bisection; a Newton
-    step shorter than the tolerance is lengthened to it so the last point lands on the
-    feasible side. ``h_dh(x) -> (h, dh/dx)``; scale_h, scale_x set the tolerances."""
-    tol_h = 1e-11 * scale_h
-    tol_x = _NEWTON_TOL * scale_x
-    x = hi
-    for _ in range(_NEWTON_MAX):
-        h, dh = h_dh(x)
-        if h > 0.0:
-            hi = x
-        else:
-            lo = x
-            if h >= -tol_h:
-                break
-        if hi - lo <= tol_x:
-            break
-        step = h / dh if dh > 0.0 else 0.0
-        if 0.0 <= step < tol_x:
-            step = tol_x
-        xn = x - step
-        if not (lo < xn < hi):
-            xn = 0.5 * (lo + hi)
-        x = xn
-    return lo
-
-
 # --------------------------------------------------------------------------------------
 # Machine
 # --------------------------------------------------------------------------------------
@@ -234,6 +206,7 @@ class PMSM:
         # parameters of the compiled operating point (bodies.pmsm_kernel), in its argument order
         self._k_ctx = (self.p, self.modulation_max, self.Rs, self.i_max, self.Ld, self.Lq, self.lam,
                        self._psiA, self._psi_min, self.peak_torque_Nm, self._idA)
+        self._k_cur = (self.p, self.Ld, self.Lq, self.lam, self.i_max, *self._mtpa_fit)
         inv = self.inverter
         self._k_loss = (self.p, self.Ld, self.Lq, self.lam, self.Rs, self.i_max, *self._mtpa_fit, self.k_h,
                         self.k_e, inv["V0_V"], inv["r_on_ohm"], inv["E_sw_ref_J"], inv["f_sw_Hz"], inv["I_ref_A"],
@@ -308,41 +281,9 @@ class PMSM:
         return omega, u_dc
 
     def _ctx_uncached(self, omega_rad_s: float, u_dc_V: float) -> _Ctx:
-        if not _kernel.COMPILED:
-            return self._ctx_py(omega_rad_s, u_dc_V)
         omega, u_dc = self._checked(omega_rad_s, u_dc_V)
         we, psi2, t_max, id_env, feasible = _kernel.ctx(omega, u_dc, *self._k_ctx)
         return _Ctx(we, omega, u_dc, psi2, t_max, id_env, feasible)
-
-    def _ctx_py(self, omega_rad_s: float, u_dc_V: float) -> _Ctx:
-        """The speed context in plain Python: the reference of bodies.pmsm_kernel.ctx."""
-        omega, u_dc = self._checked(omega_rad_s, u_dc_V)
-        we = abs(omega) * self.p
-        u_emf = self.modulation_max * u_dc / SQRT3 - self.Rs * self.i_max
-        psim = math.inf if we == 0.0 else max(u_emf, 0.0) / we
-        if self._psiA <= psim:                              # MTPA at i_max is feasible
-            return _Ctx(we, omega, u_dc, psim * psim, self.peak_torque_Nm, self._idA, True)
-        psi2 = psim * psim
-        if self._psi_min > psim:                            # beyond the field-weakening limit
-            return _Ctx(we, omega, u_dc, psi2, 0.0, -self.i_max, False)
-        I, Ld, Lq, lam, p = self.i_max, self.Ld, self.Lq, self.lam, self.p
-        # MTPV point of the flux circle: T ∝ ψ_q·(a − b·ψ_d), a = λ/L_d, b = 1/L_d − 1/L_q
-        a, b = lam / Ld, 1.0 / Ld - 1.0 / Lq
-        psid = (a - math.sqrt(a * a + 8.0 * b * b * psi2)) / (4.0 * b)
-        idv = (psid - lam) / Ld
-        iqv = math.sqrt(max(psi2 - psid * psid, 0.0)) / Lq
-        if idv * idv + iqv * iqv <= I * I:
-            return _Ctx(we, omega, u_dc, psi2, torque_Nm(idv, iqv, p, lam, Ld, Lq), idv, True)
-        # Current circle ∩ flux circle: (L_d x + λ)² + L_q²(I² − x²) = ψ_max², the root
-        # nearest MTPA (torque falls monotonically along the circle away from MTPA).
-        A = Ld * Ld - Lq * Lq
-        B = 2.0 * Ld * lam
-        C = lam * lam + Lq * Lq * I * I - psi2
-        sq = math.sqrt(max(B * B - 4.0 * A * C, 0.0))
-        x = max((r for r in ((-B + sq) / (2.0 * A), (-B - sq) / (2.0 * A)) if r <= self._idA), default=-I)
-        x = min(max(x, -I), self._idA)
-        iq = math.sqrt(max(I * I - x * x, 0.0))
-        return _Ctx(we, omega, u_dc, psi2, torque_Nm(x, iq, p, lam, Ld, Lq), x, True)
 
     # ---------------------------------------------------------------- currents
     def _currents_ctx(self, T: float, c: _Ctx):
@@ -350,43 +291,7 @@ class PMSM:
         if not c.feasible:
             raise ValueError(f"{self.name}: speed {c.omega:.1f} rad/s is beyond the field-weakening "
                              f"limit at u_dc = {c.u_dc:.1f} V (no operating point, not even at zero torque)")
-        Ld, Lq, lam = self.Ld, self.Lq, self.lam
-        dL = Ld - Lq                                    # < 0
-        Ks = T / (1.5 * self.p)                         # signed: i_q = Ks/g(i_d), g = λ + dL·i_d
-        K = abs(Ks)
-        # MTPA: Newton on the current magnitude s, T_MTPA(s) = 1.5p·i_q·g with the closed-form
-        # MTPA point at s; dT/ds = |∇T| there (∇T ∥ i at MTPA). Start from the quadratic
-        # fit T ≈ c1·s + c2·s² through the origin slope and (i_max, peak torque).
-        x = 0.0
-        if K > 0.0:
-            dq = Lq - Ld
-            c1, c2 = self._mtpa_fit
-            s = K / c1 if c2 <= 0.0 else 2.0 * K / (c1 + math.sqrt(c1 * c1 + 4.0 * c2 * K))
-            tol = 1e-10 * self.i_max
-            for _ in range(_NEWTON_MAX):
-                x = (lam - math.sqrt(lam * lam + 8.0 * dq * dq * s * s)) / (4.0 * dq)
-                q = math.sqrt(max(s * s - x * x, 0.0))
-                g = lam + dL * x
-                step = (q * g - K) / math.hypot(dL * q, g)
-                s -= step
-                if abs(step) <= tol:
-                    break
-            x = (lam - math.sqrt(lam * lam + 8.0 * dq * dq * s * s)) / (4.0 * dq)
-        iq = K / (lam + dL * x)
-        psi2 = c.psi2
-        psid = Ld * x + lam
-        if psid * psid + (Lq * iq) ** 2 > psi2:
-            # Field weakening: move i_d below MTPA along the torque hyperbola until |ψ| = ψ_max.
-            # Bracket [id_env, x]: at the envelope's i_d the hyperbola point is flux-feasible.
-            def h_dh(xx):
-                g = lam + dL * xx
-                q = K / g
-                pd = Ld * xx + lam
-                return pd * pd + (Lq * q) ** 2 - psi2, 2.0 * Ld * pd - 2.0 * Lq * Lq * q * q * dL / g
-
-            x = _feasible_root(h_dh, min(c.id_env, x), x, psi2, self.i_max)
-            iq = K / (lam + dL * x)
-        return x, (iq if Ks >= 0.0 else -iq)
+        return _kernel.currents(T, c.psi2, c.id_env, *self._k_cur)
 
     def _clip(self, T: float, c: _Ctx) -> float:
         tm = c.t_max
@@ -398,20 +303,10 @@ class PMSM:
                          f"{c.omega:.1f} rad/s, u_dc = {c.u_dc:.1f} V (saturate first: PMSM.saturate)")
 
     def _losses_ctx(self, T: float, c: _Ctx):
-        if not _kernel.COMPILED:
-            return self._losses_py(T, c)
+        """(copper, iron, inverter) loss [W] at torque T and context c."""
         if not c.feasible:
-            self._currents_ctx(T, c)                    # raises the reference's error
+            self._currents_ctx(T, c)                    # raises, naming the machine
         return _kernel.losses(T, c.we, c.u_dc, c.psi2, c.id_env, *self._k_loss)
-
-    def _losses_py(self, T: float, c: _Ctx):
-        """Copper, iron and inverter loss in plain Python: the reference of bodies.pmsm_kernel.losses."""
-        i_d, i_q = self._currents_ctx(T, c)
-        we = c.we
-        cu = copper_loss_W(i_d, i_q, self.Rs)
-        fe = iron_loss_W(i_d, i_q, we, self.lam, self.Ld, self.Lq, self.k_h, self.k_e)
-        inv = inverter_loss_W(math.sqrt(i_d * i_d + i_q * i_q), c.u_dc, self.inverter)
-        return cu, fe, inv
 
     def _power_ctx(self, T: float, c: _Ctx) -> float:
         """Electrical (DC) power [W] at torque T (within the envelope) and context c."""

@@ -1,12 +1,12 @@
-"""The PMSM's per-sample operating point, compiled with numba, beside its plain-Python reference.
+"""The PMSM's operating point, written once: plain-Python functions on floats, compiled in place.
 
-The functions below are plain Python written on floats only: the same arithmetic, in the same
-order, as :meth:`bodies.pmsm.PMSM._ctx_uncached` and :meth:`bodies.pmsm.PMSM._losses_ctx`
-(speed context: envelope and flux limit; currents by MTPA Newton / field-weakening root;
-copper, iron and inverter losses). That reference is what ``bodies.pmsm`` runs when
-``HEVTWIN_PYTHON_PMSM=1`` is set or numba is missing; otherwise these functions are compiled at
-import (cache=True) and called once per context and once per torque (~1 us instead of ~10 us).
-``tests/equivalence/test_pmsm_kernel.py`` checks compiled against the Python methods.
+:func:`ctx` (the speed context: envelope and flux limit), :func:`currents` (MTPA Newton / field-
+weakening root) and :func:`losses` (copper, iron, inverter) are the only implementation of these
+laws; :class:`bodies.pmsm.PMSM` is a thin view that checks inputs and calls them. They are compiled
+with numba at import (cache=True, ~1 us a call instead of ~10 us); ``HEVTWIN_PYTHON_PMSM=1`` (or
+a missing numba) leaves them interpreted: the same functions (each compiled one's ``py_func``).
+``tests/equivalence/test_pmsm_kernel.py`` checks compiled against interpreted; tests/unit/test_pmsm.py
+checks the physics.
 """
 from __future__ import annotations
 
@@ -55,11 +55,15 @@ def ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam, psiA, psi_min, p
     return we, psi2, 1.5 * p * (lam * iq + (Ld - Lq) * x * iq), x, True
 
 
-def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_e,
-           V0, r_on, E_sw_ref, f_sw, I_ref, U_ref):
-    """(copper, iron, inverter) [W] of PMSM._losses_ctx at a feasible context."""
-    dL = Ld - Lq
-    Ks = T / (1.5 * p)
+def currents(T, psi2, id_env, p, Ld, Lq, lam, i_max, c1, c2):
+    """(i_d, i_q) [A] for torque T within the envelope at a feasible context (flux bound psi2, the
+    envelope's i_d id_env): MTPA by Newton on the current magnitude s (T_MTPA(s) = 1.5p·i_q·g with
+    the closed-form MTPA point at s, started from the fit K ≈ c1·s + c2·s²); where that point
+    breaks the flux bound, i_d moves below MTPA along the torque hyperbola to |ψ| = ψ_max
+    (Newton from the MTPA point, safeguarded by bisection on [id_env, x], ending on the
+    feasible side)."""
+    dL = Ld - Lq                       # < 0
+    Ks = T / (1.5 * p)                 # signed: i_q = Ks/g(i_d), g = λ + dL·i_d
     K = abs(Ks)
     x = 0.0
     if K > 0.0:
@@ -78,7 +82,6 @@ def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_
     iq = K / (lam + dL * x)
     psid = Ld * x + lam
     if psid * psid + (Lq * iq) ** 2 > psi2:
-        # _feasible_root of PMSM._currents_ctx, h_dh inlined
         lo = min(id_env, x)
         hi = x
         tol_h = 1e-11 * psi2
@@ -107,8 +110,14 @@ def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_
             xx = xn
         x = lo
         iq = K / (lam + dL * x)
-    i_q = iq if Ks >= 0.0 else -iq
-    i_d = x
+    return x, (iq if Ks >= 0.0 else -iq)
+
+
+def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_e,
+           V0, r_on, E_sw_ref, f_sw, I_ref, U_ref):
+    """(copper, iron, inverter) [W] at torque T and a feasible context: the currents, then
+    copper 1.5·R_s·|i|², iron (k_h·ω_e + k_e·ω_e²)·|ψ|²/λ², inverter conduction + switching."""
+    i_d, i_q = currents(T, psi2, id_env, p, Ld, Lq, lam, i_max, c1, c2)
     cu = 1.5 * Rs * (i_d * i_d + i_q * i_q)
     psi_sq = (Ld * i_d + lam) ** 2 + (Lq * i_q) ** 2
     w = abs(we)
@@ -120,12 +129,13 @@ def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_
 
 
 def _build():
-    global ctx, losses
+    global ctx, currents, losses
     import numba as _numba
     _F = "float64"
     ctx = _numba.njit(f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))({', '.join([_F] * 13)})", cache=True)(ctx)
+    currents = _numba.njit(f"Tuple(({_F}, {_F}))({', '.join([_F] * 10)})", cache=True)(currents)
     losses = _numba.njit(f"Tuple(({_F}, {_F}, {_F}))({', '.join([_F] * 21)})", cache=True)(losses)
 
 
-# HEVTWIN_PYTHON_PMSM=1: the plain-Python methods of bodies.pmsm (reference)
+# HEVTWIN_PYTHON_PMSM=1: these functions interpreted
 COMPILED = compile_kernels("HEVTWIN_PYTHON_PMSM", _build, "bodies.pmsm_kernel (PMSM operating points)")

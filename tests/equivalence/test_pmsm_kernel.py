@@ -1,4 +1,4 @@
-"""The compiled PMSM operating point (bodies.pmsm_kernel) against its plain-Python reference."""
+"""The compiled PMSM operating point (bodies.pmsm_kernel) against the same functions interpreted."""
 import math
 
 import numpy as np
@@ -22,12 +22,17 @@ def test_compiled_operating_point_is_the_python_reference(ratio):
         for _ in range(1500):
             w = float(rng.uniform(-1.2, 1.2) * w_max)
             u = float(rng.uniform(150.0, 1.1 * m.u_dc_nominal_V))
-            c, ref = m._ctx_uncached(w, u), m._ctx_py(w, u)
-            assert c == ref                          # same arithmetic: bit-identical
+            c = m._ctx_uncached(w, u)
+            ref = pmsm_kernel.ctx.py_func(w, u, *m._k_ctx)
+            assert (c.we, c.psi2, c.t_max, c.id_env, c.feasible) == ref     # same arithmetic: bit-identical
             if not c.feasible:
                 continue
             T = float(rng.uniform(-1.0, 1.0) * c.t_max)
-            got, want = m._losses_ctx(T, c), m._losses_py(T, c)
+            got = m._losses_ctx(T, c)
+            want = pmsm_kernel.losses.py_func(T, c.we, c.u_dc, c.psi2, c.id_env, *m._k_loss)
+            # currents: numba's hypot/sqrt may round the last bit otherwise than CPython's
+            assert m._currents_ctx(T, c) == pytest.approx(pmsm_kernel.currents.py_func(T, c.psi2, c.id_env, *m._k_cur),
+                                                          rel=1e-12, abs=1e-9)
             n_fw += abs(w) > m.base_speed_rad_s(u)
             for g, r in zip(got, want):
                 worst = max(worst, abs(g - r) / max(abs(r), 1.0))
