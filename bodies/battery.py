@@ -31,7 +31,6 @@ Conventions
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
 
 import numpy as np
 
@@ -43,30 +42,20 @@ from . import checks
 # --------------------------------------------------------------------------------------
 
 
-def _bracket(axis, x):
-    """Index i and weight w with x ≈ axis[i]·(1−w) + axis[i+1]·w, clamped to the axis."""
-    if x <= axis[0]:
-        return 0, 0.0
-    n = len(axis)
-    if x >= axis[-1]:
-        return n - 2, 1.0
-    i = bisect_right(axis, x) - 1
-    return i, (x - axis[i]) / (axis[i + 1] - axis[i])
-
-
-def bilinear(row_axis, col_axis, table, row_x, col_x):
+# The table and limit laws live in bodies/battery_kernel.py (one source, compiled in place); these
+# are thin views of their interpreted forms, on any sequences.
+def bilinear(row_axis, col_axis, table, row_x, col_x) -> float:
     """Bilinear interpolation of table[row][col] at (row_x, col_x), clamped at the edges."""
-    i, u = _bracket(row_axis, row_x)
-    j, v = _bracket(col_axis, col_x)
-    r0, r1 = table[i], table[i + 1]
-    return ((1.0 - u) * ((1.0 - v) * r0[j] + v * r0[j + 1])
-            + u * ((1.0 - v) * r1[j] + v * r1[j + 1]))
+    arr = np.asarray
+    return float(_kernel.PY["bilinear"](arr(row_axis, float), arr(col_axis, float), arr(table, float), row_x, col_x))
 
 
-def linear(axis, values, x):
+def linear(axis, values, x) -> float:
     """Piecewise-linear interpolation, clamped at the ends."""
-    i, w = _bracket(axis, x)
-    return (1.0 - w) * values[i] + w * values[i + 1]
+    return float(_kernel.PY["linear"](np.asarray(axis, float), np.asarray(values, float), x))
+
+
+charge_limit_W, discharge_limit_W = _kernel.PY["charge_limit_W"], _kernel.PY["discharge_limit_W"]
 
 
 def terminal_current_A(P_W, E_V, R_ohm):
@@ -81,22 +70,6 @@ def terminal_current_A(P_W, E_V, R_ohm):
         raise ValueError(f"battery cannot deliver {P_W / 1e3:.3f} kW: the maximum at E_b = {E_V:.2f} V, "
                          f"R_b = {R_ohm * 1e3:.2f} mOhm is E_b^2/(4 R_b) = {E_V * E_V / (4.0 * R_ohm) / 1e3:.3f} kW")
     return 2.0 * P_W / (E_V + math.sqrt(disc))
-
-
-def discharge_limit_W(E_V, R_ohm, U_min_V, I_max_A):
-    """Discharge power limit: I = min(I_max, (E − U_min)/R, E/(2R)), P = (E − I·R)·I (>= 0)."""
-    i = min(I_max_A, (E_V - U_min_V) / R_ohm, 0.5 * E_V / R_ohm)
-    if i <= 0.0:
-        return 0.0
-    return (E_V - i * R_ohm) * i
-
-
-def charge_limit_W(E_V, R_ohm, U_max_V, I_max_A):
-    """Charge power limit (magnitude): I = min(I_max, (U_max − E)/R), P = (E + I·R)·I (>= 0)."""
-    i = min(I_max_A, (U_max_V - E_V) / R_ohm)
-    if i <= 0.0:
-        return 0.0
-    return (E_V + i * R_ohm) * i
 
 
 def current_for_charge_power_A(P_W, E_V, R_ohm):
@@ -166,6 +139,9 @@ class Battery:
         nT, nS = len(self._temp_axis), len(self._soc_axis)
         self._ocv = _table(_get(tab, "ocv_cell_V", "tables."), nT, nS, "tables.ocv_cell_V")
         self._res = _table(_get(tab, "resistance_cell_mohm", "tables."), nT, nS, "tables.resistance_cell_mohm")
+        arr = np.asarray
+        self._soc_axis, self._temp_axis = arr(self._soc_axis, float), arr(self._temp_axis, float)
+        self._ocv, self._res = arr(self._ocv, float), arr(self._res, float)
 
         lim = _get(data, "limits", "")
         n = self.series_cells
@@ -183,7 +159,6 @@ class Battery:
                                     "limits.derate_soc_pct", "limits.derate_soc_discharge")
         self._solve_reference_currents(lim)
         # arguments of the compiled table point (bodies.battery_kernel.point) after (SOC, T)
-        arr = np.asarray
         self._k_point = None if not _kernel.COMPILED else (
             arr(self._temp_axis, float), arr(self._soc_axis, float), arr(self._ocv, float), arr(self._res, float),
             float(self.series_cells), float(self.connection_resistance_ohm),
@@ -278,7 +253,7 @@ class Battery:
     def _map_power_limits_W(self, s, t):
         E, R = self.ocv_V(s, t), self.resistance_ohm(s, t)
         i_c, i_d = self.current_limits_A(s, t)
-        return charge_limit_W(E, R, self.U_max_V, i_c), discharge_limit_W(E, R, self.U_min_V, i_d)
+        return float(charge_limit_W(E, R, self.U_max_V, i_c)), float(discharge_limit_W(E, R, self.U_min_V, i_d))
 
     def power_limits_W(self):
         """(charge_max_W, discharge_max_W), positive magnitudes, at the present SOC/T;

@@ -1,12 +1,12 @@
-"""The battery's per-sample table point, compiled with numba, beside its plain-Python reference.
+"""The battery's table laws, written once: plain-Python functions on floats and arrays, compiled in place.
 
 :func:`point` returns ``(E_b, R_b, charge_max_W, discharge_max_W)`` at one (SOC, temperature):
-the same arithmetic, in the same order, as the pure functions of ``bodies.battery``
-(``bilinear``/``linear`` table lookups clamped at the edges, ``charge_limit_W`` /
-``discharge_limit_W`` on the derated current limits) that :class:`bodies.battery.Battery` runs as
-its reference when ``HEVTWIN_PYTHON_ECU=1`` is set or numba is missing. One compiled call per new
-(SOC, T) -- the SOC moves every ECU sample -- instead of eight interpreted table brackets.
-``tests/equivalence/test_battery_kernel.py`` checks compiled against the Python functions.
+the ``bilinear``/``linear`` table lookups clamped at the edges and ``charge_limit_W`` /
+``discharge_limit_W`` on the derated current limits. These are the only implementation:
+:class:`bodies.battery.Battery` calls :func:`point` once per new (SOC, T) -- compiled with numba
+at import (cache=True), or interpreted with ``HEVTWIN_PYTHON_ECU=1`` (the same functions, ``PY``)
+-- and its construction (solving the reference currents at the anchor) runs the interpreted forms.
+``tests/equivalence/test_battery_kernel.py`` checks compiled against interpreted.
 """
 from __future__ import annotations
 
@@ -15,53 +15,75 @@ import numpy as np
 from .jit import compile_kernels
 
 
-def _bracket(axis, x):
+def bracket(axis, x):
+    """Index i and weight w with x ≈ axis[i]·(1−w) + axis[i+1]·w, clamped to the axis."""
     if x <= axis[0]:
         return 0, 0.0
-    n = axis.shape[0]
+    n = len(axis)
     if x >= axis[n - 1]:
         return n - 2, 1.0
     i = np.searchsorted(axis, x, side="right") - 1
     return i, (x - axis[i]) / (axis[i + 1] - axis[i])
 
 
-def _bilinear(row_axis, col_axis, table, row_x, col_x):
-    i, u = _bracket(row_axis, row_x)
-    j, v = _bracket(col_axis, col_x)
+def bilinear(row_axis, col_axis, table, row_x, col_x):
+    """Bilinear interpolation of table[row, col] at (row_x, col_x), clamped at the edges."""
+    i, u = bracket(row_axis, row_x)
+    j, v = bracket(col_axis, col_x)
     return ((1.0 - u) * ((1.0 - v) * table[i, j] + v * table[i, j + 1])
             + u * ((1.0 - v) * table[i + 1, j] + v * table[i + 1, j + 1]))
 
 
-def _linear(axis, values, x):
-    i, w = _bracket(axis, x)
+def linear(axis, values, x):
+    """Piecewise-linear interpolation, clamped at the ends."""
+    i, w = bracket(axis, x)
     return (1.0 - w) * values[i] + w * values[i + 1]
+
+
+def discharge_limit_W(E_V, R_ohm, U_min_V, I_max_A):
+    """Discharge power limit: I = min(I_max, (E − U_min)/R, E/(2R)), P = (E − I·R)·I (>= 0)."""
+    i = min(I_max_A, (E_V - U_min_V) / R_ohm, 0.5 * E_V / R_ohm)
+    if i <= 0.0:
+        return 0.0
+    return (E_V - i * R_ohm) * i
+
+
+def charge_limit_W(E_V, R_ohm, U_max_V, I_max_A):
+    """Charge power limit (magnitude): I = min(I_max, (U_max − E)/R), P = (E + I·R)·I (>= 0)."""
+    i = min(I_max_A, (U_max_V - E_V) / R_ohm)
+    if i <= 0.0:
+        return 0.0
+    return (E_V + i * R_ohm) * i
 
 
 def point(s, t, temp_axis, soc_axis, ocv, res, n_cells, r_conn, dtc_ax, dtc, dtd_ax, dtd, dsc_ax, dsc,
           dsd_ax, dsd, U_max, U_min, I_chg_ref, I_dis_ref):
     """(E_b, R_b, charge_max_W, discharge_max_W) at SOC s [%], temperature t [°C]."""
-    E = n_cells * _bilinear(temp_axis, soc_axis, ocv, t, s)
-    R = n_cells * 1e-3 * _bilinear(temp_axis, soc_axis, res, t, s) + r_conn
-    i_c = I_chg_ref * (_linear(dtc_ax, dtc, t) * _linear(dsc_ax, dsc, s))
-    i_d = I_dis_ref * (_linear(dtd_ax, dtd, t) * _linear(dsd_ax, dsd, s))
-    i = min(i_c, (U_max - E) / R)                     # charge_limit_W
-    chg = 0.0 if i <= 0.0 else (E + i * R) * i
-    i = min(i_d, (E - U_min) / R, 0.5 * E / R)        # discharge_limit_W
-    dis = 0.0 if i <= 0.0 else (E - i * R) * i
-    return E, R, chg, dis
+    E = n_cells * bilinear(temp_axis, soc_axis, ocv, t, s)
+    R = n_cells * 1e-3 * bilinear(temp_axis, soc_axis, res, t, s) + r_conn
+    i_c = I_chg_ref * (linear(dtc_ax, dtc, t) * linear(dsc_ax, dsc, s))
+    i_d = I_dis_ref * (linear(dtd_ax, dtd, t) * linear(dsd_ax, dsd, s))
+    return E, R, charge_limit_W(E, R, U_max, i_c), discharge_limit_W(E, R, U_min, i_d)
+
+
+#: the interpreted forms (what Battery's construction uses, compiled or not)
+PY = {"bracket": bracket, "bilinear": bilinear, "linear": linear, "charge_limit_W": charge_limit_W,
+      "discharge_limit_W": discharge_limit_W, "point": point}
 
 
 def _build():
-    global _bracket, _bilinear, _linear, point
+    global bracket, bilinear, linear, charge_limit_W, discharge_limit_W, point
     import numba as _numba
     _jit = _numba.njit(cache=True)
-    _bracket = _jit(_bracket)
-    _bilinear = _jit(_bilinear)
-    _linear = _jit(_linear)
+    bracket = _jit(bracket)
+    bilinear = _jit(bilinear)
+    linear = _jit(linear)
+    charge_limit_W = _jit(charge_limit_W)
+    discharge_limit_W = _jit(discharge_limit_W)
     _A, _M = "float64[:]", "float64[:, :]"
     point = _numba.njit(f"UniTuple(float64, 4)(float64, float64, {_A}, {_A}, {_M}, {_M}, float64, float64, "
                         f"{', '.join([_A] * 8)}, float64, float64, float64, float64)", cache=True)(point)
 
 
-# HEVTWIN_PYTHON_ECU=1: the plain-Python functions of bodies.battery (reference)
+# HEVTWIN_PYTHON_ECU=1: these functions interpreted
 COMPILED = compile_kernels("HEVTWIN_PYTHON_ECU", _build, "bodies.battery_kernel (battery tables)")
