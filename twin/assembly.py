@@ -20,7 +20,8 @@ from controllers.ecu import ECU, EcuConfig, battery_aware_limit
 
 from . import linear, parameters
 from .errors import ScenarioError
-from .scenario import Scenario, condition_point
+from .operating_point import condition_point
+from .scenario import Scenario
 
 RPM = 2.0 * math.pi / 60.0
 

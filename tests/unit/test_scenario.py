@@ -81,7 +81,7 @@ def test_condition_point_boundary_shape():
     """A-I shape parameters: the reference point keeps its listed speed-scaled torque whatever
     the tilt; a positive tilt makes the low-speed points heavier and the high-speed ones lighter;
     the speed scale moves every point along the speed axis."""
-    from twin.scenario import boundary_torque_Nm, condition_point
+    from twin.operating_point import boundary_torque_Nm, condition_point
     assert boundary_torque_Nm(20.0, 140.0, 20.0, 0.7, 1.3) == pytest.approx(98.0)
     assert boundary_torque_Nm(10.0, 180.0, 20.0, 1.0, 1.0) == pytest.approx(360.0)
     assert boundary_torque_Nm(40.0, 70.0, 20.0, 1.0, 0.0) == pytest.approx(70.0)

@@ -35,7 +35,8 @@ from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2
 from pythonfmu.enums import Fmi2Status
 
 from twin.errors import HevtwinError, ScenarioError
-from twin.scenario import SCHEMA, Scenario, condition_point
+from twin.operating_point import condition_point
+from twin.scenario import SCHEMA, Scenario
 
 SCENARIO_RESOURCE = "scenario.toml"
 _HELD: list = []

@@ -99,7 +99,7 @@ POINT_AXIS = "condition point (speed km/h, ring torque N·m)"
 def point_labels(base, points) -> dict[str, str]:
     """``{"A": "A\\n20\\n290"}``: each start condition point with its vehicle speed [km/h] and ring
     demand torque [N·m] on the base scenario (twin.scenario.condition_point; POINT_AXIS names the units)."""
-    from twin.scenario import condition_point
+    from twin.operating_point import condition_point
     out = {}
     for p in points:
         try:
