@@ -3,7 +3,7 @@ import tomllib
 
 import pytest
 
-from twin.workflows.calibrate import calibration
+from twin.workflows.calibrate import calibration, record
 from twin.scenario import Scenario, validate_key
 
 
@@ -38,7 +38,7 @@ def test_residuals():
 def test_identifiability_table_lists_every_target_and_parameter():
     rec = {"identifiability": {"cold.j_max": {"x.a": 0.5, "x.b": -0.01}, "hot.t_start": {"x.a": 0.0, "x.b": 0.2}},
            "singular_values": [0.6, 0.1], "condition_number": 6.0}
-    md = calibration.identifiability_markdown(rec)
+    md = record.identifiability_markdown(rec)
     assert "| cold.j_max | +0.50 | -0.01 |" in md and "| hot.t_start | +0.00 | +0.20 |" in md
     assert "Condition number" in md and "6" in md
 
@@ -51,7 +51,7 @@ def test_write_back_round_trips(tmp_path):
     rec = {"date": "2026-12-14T00:00:00+00:00", "optimizer": "test", "objective": 0.01, "evaluations": 3,
            "wall_s": 1.0, "targets": {"cold": {"j_max": 109.4}}, "achieved": {"cold": {"j_max": 110.0}},
            "relative_error": {"cold.j_max": 0.0055}}
-    calibration.write_file(path, sp, values, rec)
+    record.write_file(path, sp, values, rec)
     back = tomllib.loads(path.read_text())
     for n, v in values.items():
         assert back["parameters"][n]["value"] == pytest.approx(v)

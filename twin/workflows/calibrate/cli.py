@@ -6,8 +6,8 @@ from pathlib import Path
 
 
 def cmd_calibrate(args) -> int:
-    from twin.workflows.calibrate.calibration import (CALIBRATION_FILE, calibrate, calibration_report,
-                                                      identifiability_markdown)
+    from twin.workflows.calibrate.calibration import CALIBRATION_FILE, calibrate
+    from twin.workflows.calibrate.record import calibration_report, identifiability_markdown
     out = calibrate(workers=args.workers, n_start=args.starts, maxfev=args.maxfev, write=not args.dry_run,
                     log=lambda s: print(s, file=sys.stderr),
                     finish_from=Path(args.finish_from) if args.finish_from else None)
