@@ -1,4 +1,4 @@
-"""The mean engine's torque as a symbolic (C++) speed force (twin.plant.add_speed_torque, MeanEngineTorque):
+"""The mean engine's torque as a symbolic (C++) speed force (twin.symbolic_loads.add_speed_torque, MeanEngineTorque):
 the recorded expressions equal the Python model (and the road load's formula, which could be
 wired the same way), the sign is the torque on the rotor, and the
 implicit torque (evaluated at the Newton iterate) is closer to the exact solution than the torque
@@ -13,7 +13,7 @@ from exudyn.itemInterface import MarkerNodeCoordinate, Node1D, NodePointGround, 
 from bodies import datafile, vehicle
 from bodies.engine_mean import MeanEngine, fired_torque_Nm
 from twin import api
-from twin.plant import MeanEngineTorque, StepConstant, add_speed_torque
+from twin.symbolic_loads import MeanEngineTorque, StepConstant, add_speed_torque
 from twin.simulate import Simulation
 
 ENG = datafile.load("engine")
