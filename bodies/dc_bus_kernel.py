@@ -31,6 +31,8 @@ import numpy as np
 from . import battery_kernel as _bk
 from . import pmsm_kernel as _pk
 from .jit import compile_kernels
+from .jit import pymax as _pymax
+from .jit import pymin as _pymin
 
 # --- parameter vector ---
 MOTOR_SIZE = 27                      # 11 context parameters + 16 loss parameters
@@ -44,15 +46,6 @@ P_TABLES = _B + 13                   # temp axis, soc axis, ocv, res, 4 derating
 (S_HAS_PREV, S_PB0, S_PM0, S_PL0, S_WORK, S_LOSS_M, S_SOC, S_TEMP, S_CUR, S_ECHEM, S_ETERM, S_LOSS_B,
  S_CHARGE, S_CHG_KW, S_DIS_KW) = range(15)
 STATE_SIZE = 15
-
-
-def _pymax(a, b):
-    """Python's max(a, b) (the first of equal values, so the sign of a zero is kept as Python keeps it)."""
-    return b if b > a else a
-
-
-def _pymin(a, b):
-    return b if b < a else a
 
 
 def motor_ctx(P, o, omega, u):

@@ -52,3 +52,14 @@ def compile_kernels(env_var: str, build, what: str) -> bool:
     except Exception as exc:  # pragma: no cover - no or unusable numba: the Python functions run
         warnings.warn(f"{what}: numba unavailable ({exc}); running interpreted")
         return False
+
+
+def pymax(a, b):
+    """Python's max(a, b) for the kernels (the first of equal values, so the sign of a zero is
+    kept as Python keeps it); compiled by each kernel's build."""
+    return b if b > a else a
+
+
+def pymin(a, b):
+    """Python's min(a, b) for the kernels (the first of equal values)."""
+    return b if b < a else a

@@ -31,6 +31,8 @@ import numpy as np
 
 from bodies import dc_bus_kernel as _bus
 from bodies.jit import compile_kernels
+from bodies.jit import pymax as _pymax
+from bodies.jit import pymin as _pymin
 
 from . import power_limit_kernel as _plk
 from .sequencer import CRANK, ECVT, EV, RELEASE, TIME_EPS_S
@@ -54,15 +56,6 @@ P_MAP = _E + 35             # table engines: speeds, then gas torques (P_NMAP ea
  S_START_EV, S_START_RELEASE, S_START_CRANK, S_START_ECVT, S_RING) = range(28)
 STATE_SIZE = 28
 _START = {EV: S_START_EV, RELEASE: S_START_RELEASE, CRANK: S_START_CRANK, ECVT: S_START_ECVT}
-
-
-def _pymax(a, b):
-    """Python's max(a, b) (the first of equal values)."""
-    return b if b > a else a
-
-
-def _pymin(a, b):
-    return b if b < a else a
 
 
 def _derivative(S, i_has, x, k, ts):
