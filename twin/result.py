@@ -2,9 +2,9 @@
 
 A result folder holds everything needed to rerun it exactly:
 ``scenario.toml`` (fully resolved), ``versions.json``, ``metrics.json``,
-``timeseries.csv``, ``start.png`` and ``electrical.png``. Each file is written
-beside its name and renamed over it (twin/outdir.py), so a failure never leaves a
-half-written file, and no file hevtwin did not write is touched.
+``timeseries.csv``, ``start.png`` and ``electrical.png``. All six are written beside
+their names and renamed over them only when all are done (twin/outdir.py), so a failure
+leaves the earlier results as they were, and no file hevtwin did not write is touched.
 """
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import json
 import math
 import platform
 import subprocess
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -119,18 +120,19 @@ class Result:
         own = figures is None
         figures = FigureWorkers() if own else figures
         try:
-            with outdir.replacing(folder / "start.png") as start_tmp, \
-                    outdir.replacing(folder / "electrical.png") as elec_tmp:
-                figures_done = _Async(figures.draw, [("plot_electrical", self, elec_tmp,    # the slower first
+            # every file is staged beside its name first; only when all six are written are they
+            # renamed into place, one after the other (a failure replaces none of them)
+            with ExitStack() as stage:
+                tmp = {name: stage.enter_context(outdir.replacing(folder / name)) for name in self.FILES}
+                figures_done = _Async(figures.draw, [("plot_electrical", self, tmp["electrical.png"],  # the slower first
                                                       {"envelopes": self.envelopes()}),
-                                                     ("plot_start", self, start_tmp, {})])
+                                                     ("plot_start", self, tmp["start.png"], {})])
                 names = list(self.series)
                 data = np.column_stack([self.series[n] for n in names])
-                outdir.write_text(folder / "scenario.toml", self.scenario.to_toml())
-                outdir.write_text(folder / "versions.json", json.dumps(versions(), indent=2) + "\n")
-                outdir.write_text(folder / "metrics.json", json.dumps(_jsonable(self.metrics), indent=2) + "\n")
-                with outdir.replacing(folder / "timeseries.csv") as tmp:
-                    np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+                tmp["scenario.toml"].write_text(self.scenario.to_toml(), encoding="utf-8")
+                tmp["versions.json"].write_text(json.dumps(versions(), indent=2) + "\n", encoding="utf-8")
+                tmp["metrics.json"].write_text(json.dumps(_jsonable(self.metrics), indent=2) + "\n", encoding="utf-8")
+                np.savetxt(tmp["timeseries.csv"], data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
                 figures_done.wait()
         finally:
             if own:

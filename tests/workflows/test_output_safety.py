@@ -241,3 +241,20 @@ def test_fmu_without_pythonfmu_names_the_extra(tmp_path, monkeypatch):
     rc, err = _call(["fmu", BASELINE, "--out", str(tmp_path / "x.fmu")], tmp_path)
     assert rc == 2 and "pip install 'hevtwin[fmu]'" in err and len(_error_lines(err)) == 1
     assert not (tmp_path / "x.fmu").exists()
+
+
+def test_a_failed_save_leaves_the_earlier_results_as_they_were(tmp_path, monkeypatch, baseline_result):
+    """All six files are staged first: a figure that fails to draw replaces none of them."""
+    from twin import plotting
+    out = tmp_path / "r"
+    baseline_result.save(out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def broken(*a, **k):
+        raise RuntimeError("figure failed")
+    monkeypatch.setattr(plotting, "plot_start", broken)
+    import dataclasses
+    other = dataclasses.replace(baseline_result, metrics={**baseline_result.metrics, "j_max": 1.0})
+    with pytest.raises(RuntimeError, match="figure failed"):
+        other.save(out)                 # new metrics, but its figure fails: nothing is replaced
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
