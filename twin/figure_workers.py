@@ -4,12 +4,13 @@ Drawing the two PNGs of a results folder is most of ``hevtwin run``'s wall time 
 import and its drawing, ~0.6 s and ~0.8 s a figure). :class:`FigureWorkers` forks its workers
 when it is made, and each imports matplotlib then, so ``hevtwin run`` makes one *before* it
 simulates: the workers' imports overlap the simulation, and the figures are drawn side by side.
-Without fork (or with ``workers=1``) the figures are drawn in this process, one after the other.
+Without fork the figures are drawn in this process, one after the other.
 """
 from __future__ import annotations
 
 import multiprocessing as mp
 from pathlib import Path
+from typing import Callable
 
 
 def _warm() -> None:
@@ -23,7 +24,7 @@ def _draw(function: str, result, path: str, kwargs: dict) -> str:
 
 
 class FigureWorkers:
-    """``with FigureWorkers() as fw: ... fw.draw([(function name in twin.plotting, result, path, kwargs)])``.
+    """``with FigureWorkers() as fw: ... wait = fw.start([(function name in twin.plotting, result, path, kwargs)]); wait()``.
 
     Each worker is a forked process that imports matplotlib as it starts; ``add()`` forks one
     more (``hevtwin run`` forks one before its solver imports and one before it simulates, so
@@ -40,17 +41,21 @@ class FigureWorkers:
         if self._fork:
             self._pools.append(mp.get_context("fork").Pool(1, initializer=_warm))
 
-    def draw(self, jobs: list[tuple[str, object, str | Path, dict]]) -> None:
-        """Draw every job (the slowest first, by its order); returns when all are written (a
-        worker's exception is raised here)."""
+    def start(self, jobs: list[tuple[str, object, str | Path, dict]]) -> Callable[[], None]:
+        """Start drawing every job (the slowest first, by its order); returns the function that
+        waits until all are written (and raises a worker's exception). Without workers the jobs
+        are drawn here, now."""
         if not self._pools:
             for fn, result, path, kw in jobs:
                 _draw(fn, result, str(path), kw)
-            return
+            return lambda: None
         pending = [self._pools[i % len(self._pools)].apply_async(_draw, (fn, result, str(path), kw))
                    for i, (fn, result, path, kw) in enumerate(jobs)]
-        for p in pending:
-            p.get()
+
+        def wait() -> None:
+            for job in pending:
+                job.get()
+        return wait
 
     def close(self) -> None:
         for pool in self._pools:

@@ -64,11 +64,15 @@ def _forbidden(path: Path) -> str | None:
     return None
 
 
-def _nearest_existing(path: Path) -> Path:
-    p = path
-    while not p.exists() and p != p.parent:
-        p = p.parent
-    return p
+def check_creatable(path: Path, shown: Path, option: str = "--out") -> None:
+    """A folder ``path`` (absolute) exists or can be made: its nearest existing ancestor (itself,
+    if it exists) is a writable folder."""
+    base = path
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise OutputError(f"{option} {shown}: {base} is a file, not a folder")
+    _probe_writable(base, shown, option)
 
 
 def _probe_writable(folder: Path, shown: Path, option: str = "--out") -> None:
@@ -94,12 +98,11 @@ def read_manifest(folder: Path) -> set[str] | None:
                           "remove it by hand or choose another --out") from None
 
 
-def _foreign_entries(folder: Path, ours: set[str]) -> list[str]:
-    """Top-level entries of ``folder`` that hevtwin did not write (a folder holding only our
-    files counts as ours)."""
-    top_ours = {f.split("/", 1)[0] for f in ours}
+def _foreign_entries(folder: Path) -> list[str]:
+    """Top-level entries of a folder without a manifest, less hevtwin's own (its lock, temporary
+    files, nested results folders with their own manifest)."""
     return sorted(e.name for e in folder.iterdir()
-                  if e.name not in _IGNORED and e.name not in top_ours and not e.name.startswith(_TMP_PREFIX)
+                  if e.name not in _IGNORED and not e.name.startswith(_TMP_PREFIX)
                   and not (e.is_dir() and (e / MANIFEST).is_file()))
 
 
@@ -124,7 +127,7 @@ def claim(path: str | Path, force: bool = False, names: Iterable[str] = (), opti
         _probe_writable(real, shown, option)
         ours = read_manifest(real)
         if ours is None:
-            foreign = _foreign_entries(real, set())
+            foreign = _foreign_entries(real)
             if foreign and not force:
                 listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
                 raise OutputError(f"{option} {shown}: folder holds files hevtwin did not write ({listed}); "
@@ -135,10 +138,7 @@ def claim(path: str | Path, force: bool = False, names: Iterable[str] = (), opti
                 raise OutputError(f"{option} {shown}: {n} exists and was not written by hevtwin; "
                                   f"choose another {option}")
     else:
-        base = _nearest_existing(real)
-        if not base.is_dir():
-            raise OutputError(f"{option} {shown}: {base} is a file, not a folder")
-        _probe_writable(base, shown, option)
+        check_creatable(real, shown, option)
     if create:
         make(folder)
     return folder
@@ -233,15 +233,13 @@ def copy_aside(src: str | Path, dst: str | Path) -> Path:
     return Path(dst)
 
 
-def retire(folder: str | Path, keep: Iterable[str | Path] = (), under: str = "") -> None:
-    """Remove the files hevtwin wrote in ``folder`` (below the subfolder ``under``) that are not in
-    ``keep`` (stale figures of an earlier report); files it did not write are never touched."""
+def retire(folder: str | Path, under: str) -> None:
+    """Remove the files hevtwin wrote below the subfolder ``under`` of ``folder`` (the figures of an
+    earlier report); files it did not write are never touched."""
     folder = Path(folder)
     ours = read_manifest(folder) or set()
-    keep = {Path(os.path.abspath(k)).relative_to(os.path.abspath(folder)).as_posix() if Path(k).is_absolute()
-            else Path(k).as_posix() for k in keep}
-    prefix = under.rstrip("/") + "/" if under else ""
-    stale = {f for f in ours if f not in keep and f.startswith(prefix)}
+    prefix = under.rstrip("/") + "/"
+    stale = {f for f in ours if f.startswith(prefix)}
     for f in stale:
         p = folder / f
         if p.is_file() or p.is_symlink():
@@ -274,16 +272,25 @@ def is_hevtwin_png(path: Path) -> bool:
     return head.startswith(b"\x89PNG") and b"Software\x00hevtwin" in head
 
 
+@contextmanager
+def staged(path: Path) -> Iterator[Path]:
+    """``with staged(p) as tmp: write tmp`` → tmp renamed over p (same folder: atomic); on an
+    exception p stays as it was. For single output files checked by :func:`check_output_file`."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def save_figure_file(fig, path: str | Path, option: str = "OUT.png", **kw) -> Path:
     """A stand-alone figure file: checked (a folder, another suffix, a PNG hevtwin did not draw are
     refused), drawn beside and renamed over."""
     p = check_output_file(path, ".png", option, ours=is_hevtwin_png)
-    staged = p.with_name(f".{p.name}.{os.getpid()}.part")
-    try:
-        fig.savefig(staged, format="png", metadata=PNG_METADATA, **kw)
-        os.replace(staged, p)
-    finally:
-        staged.unlink(missing_ok=True)
+    with staged(p) as tmp:
+        fig.savefig(tmp, format="png", metadata=PNG_METADATA, **kw)
     return p
 
 
@@ -297,8 +304,5 @@ def check_output_file(path: str | Path, suffix: str, option: str = "--out", ours
         raise OutputError(f"{option} {path}: the file name must end in {suffix}")
     if (p.exists() or p.is_symlink()) and not ours(p):
         raise OutputError(f"{option} {path}: exists and was not written by hevtwin; choose another name")
-    base = _nearest_existing(p.parent)
-    if not base.is_dir():
-        raise OutputError(f"{option} {path}: {base} is a file, not a folder")
-    _probe_writable(base, Path(path), option)
+    check_creatable(p.parent, Path(path), option)
     return p

@@ -23,8 +23,7 @@ LABELS = {"engine": "engine", "mg1": "MG1", "mg2": "MG2", "ring": "ring", "brake
 
 def title_of(result) -> str:
     """What ran: the scenario and its overrides."""
-    sc = result.scenario
-    return sc.label() if hasattr(sc, "label") else Path(sc.source).stem
+    return result.scenario.label()
 
 
 def _stage_marks(axes, stage_start_s: dict) -> None:

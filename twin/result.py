@@ -124,41 +124,20 @@ class Result:
             # renamed into place, one after the other (a failure replaces none of them)
             with ExitStack() as stage:
                 tmp = {name: stage.enter_context(outdir.replacing(folder / name)) for name in self.FILES}
-                figures_done = _Async(figures.draw, [("plot_electrical", self, tmp["electrical.png"],  # the slower first
-                                                      {"envelopes": self.envelopes()}),
-                                                     ("plot_start", self, tmp["start.png"], {})])
+                figures_done = figures.start([("plot_electrical", self, tmp["electrical.png"],  # the slower first
+                                               {"envelopes": self.envelopes()}),
+                                              ("plot_start", self, tmp["start.png"], {})])
                 names = list(self.series)
                 data = np.column_stack([self.series[n] for n in names])
                 tmp["scenario.toml"].write_text(self.scenario.to_toml(), encoding="utf-8")
                 tmp["versions.json"].write_text(json.dumps(versions(), indent=2) + "\n", encoding="utf-8")
                 tmp["metrics.json"].write_text(json.dumps(_jsonable(self.metrics), indent=2) + "\n", encoding="utf-8")
                 np.savetxt(tmp["timeseries.csv"], data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
-                figures_done.wait()
+                figures_done()
         finally:
             if own:
                 figures.close()
         return folder
-
-
-class _Async:
-    """Run ``fn(arg)`` in a thread (it waits on worker processes) while the caller writes the rest."""
-
-    def __init__(self, fn, arg):
-        import threading
-        self._exc = None
-
-        def target():
-            try:
-                fn(arg)
-            except BaseException as exc:  # re-raised in wait()
-                self._exc = exc
-        self._thread = threading.Thread(target=target, daemon=True)
-        self._thread.start()
-
-    def wait(self) -> None:
-        self._thread.join()
-        if self._exc is not None:
-            raise self._exc
 
 
 def jsonable(obj):

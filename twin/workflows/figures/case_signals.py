@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -19,6 +20,7 @@ from twin import api
 from twin.scenario import parse_override
 
 RPM = 60.0 / (2.0 * math.pi)
+BASELINE = Path(__file__).resolve().parents[3] / "scenarios" / "baseline.toml"
 CASES = [("baseline", {}), ("ERT ratio 0.6", {"engine.ert_ratio": 0.6}), ("ERT ratio 1.4", {"engine.ert_ratio": 1.4}),
          ("S-curve b = 50", {"control.scurve_b": 50.0}), ("battery -10 °C", {"battery.temperature_C": -10.0}),
          ("discharge limit 30 kW", {"battery.discharge_limit_kW": 30.0}),
@@ -26,7 +28,7 @@ CASES = [("baseline", {}), ("ERT ratio 0.6", {"engine.ert_ratio": 0.6}), ("ERT r
 
 
 def signals(overrides: dict) -> dict:
-    r = api.run("scenarios/baseline.toml", overrides)
+    r = api.run(BASELINE, overrides)
     m, s, log = r.metrics, r.series, r.ecu_log
     t = s["t_s"]
     t0 = m["t0"] if m["t0"] is not None else t[0]

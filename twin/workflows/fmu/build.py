@@ -1,7 +1,6 @@
 """Package the slave class and a resolved scenario into an FMU with pythonfmu's builder."""
 from __future__ import annotations
 
-import os
 import shutil
 import sys
 import tempfile
@@ -27,9 +26,8 @@ def build_fmu(sc: Scenario, out: str | Path = "hevtwin.fmu") -> Path:
     """Write the FMU for scenario ``sc`` to ``out``; returns its path."""
     from pythonfmu import FmuBuilder
     from .slave import SCENARIO_RESOURCE
-    from twin.outdir import check_output_file
+    from twin.outdir import check_output_file, staged
     out = check_output_file(out, ".fmu")           # never over a file hevtwin did not build
-    out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="hevtwin_fmu_") as tmp:
         src = Path(tmp) / "src"
         src.mkdir()
@@ -39,12 +37,8 @@ def build_fmu(sc: Scenario, out: str | Path = "hevtwin.fmu") -> Path:
         res.write_text(sc.to_toml())
         try:
             built = FmuBuilder.build_FMU(script, dest=Path(tmp) / out.name, project_files=[res])
-            staged = out.with_name(f".{out.name}.{os.getpid()}.part")     # same folder: the rename is atomic
-            try:
-                shutil.copyfile(built, staged)
-                os.replace(staged, out)
-            finally:
-                staged.unlink(missing_ok=True)
+            with staged(out) as part:                   # beside its name, then renamed over it
+                shutil.copyfile(built, part)
         finally:          # the builder imports the script from its folder: leave no trace of it
             sys.modules.pop(MODULE, None)
             while str(src) in sys.path:

@@ -7,7 +7,6 @@ from twin.workflows.options import add_scenario_arguments
 def cmd_fmu(args) -> int:
     from twin import api
     from twin.errors import HevtwinError
-    from twin.outdir import check_output_file
     from twin.scenario import parse_override
     try:
         import pythonfmu  # noqa: F401
@@ -16,8 +15,7 @@ def cmd_fmu(args) -> int:
     from .build import build_fmu
     overrides = dict(parse_override(s) for s in args.set or [])
     sc = api.load_scenario(args.scenario, overrides)
-    out = check_output_file(args.out, ".fmu")     # before the build: a folder, a foreign file -> one line
-    path = build_fmu(sc, out)
+    path = build_fmu(sc, args.out)               # checks --out before it builds: one line, exit 2
     print(f"fmu           {path} (FMI 2.0 co-simulation; the importer needs Python with hevtwin installed)")
     return 0
 

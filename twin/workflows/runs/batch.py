@@ -152,8 +152,3 @@ def folder_locked(out: Path, progress: TextIO | None = None):
         yield lock
     finally:
         lock.release()
-
-
-def default_workers() -> int:
-    from .executors import default_workers as n
-    return n()

@@ -37,9 +37,9 @@ POINT_KEY = "operating_point.name"
 POINT_AXIS = "condition point (speed km/h, ring torque N·m)"
 
 
-def point_labels(base, points) -> dict[str, str]:
-    """``{"A": "A\\n20\\n290"}``: each start condition point with its vehicle speed [km/h] and ring
-    demand torque [N·m] on the base scenario (twin.scenario.condition_point; POINT_AXIS names the units)."""
+def point_conditions(base, points) -> dict[str, tuple[float, float]]:
+    """``{"A": (20.0, 290.0)}``: each start condition point's vehicle speed [km/h] and ring demand
+    torque [N·m] on the base scenario (twin.operating_point.condition_point)."""
     from twin.operating_point import condition_point
     out = {}
     for p in points:
@@ -47,17 +47,21 @@ def point_labels(base, points) -> dict[str, str]:
             v, d = condition_point(base.with_overrides({POINT_KEY: p}))
         except Exception:          # an unknown point is the table's error, not the figure's
             continue
-        out[p] = f"{p}\n{3.6 * v:.0f}\n{d:.0f}"
+        out[p] = (3.6 * v, d)
     return out
 
 
-def _legend_point(point: str, labels: dict[str, str]) -> str:
+def _tick_point(point, conds: dict) -> str:
+    """``A\\n20\\n290`` under a tick (POINT_AXIS names the units)."""
+    return f"{point}\n{conds[point][0]:.0f}\n{conds[point][1]:.0f}" if point in conds else str(point)
+
+
+def _legend_point(point: str, conds: dict) -> str:
     """``point A (20 km/h, 290 N·m)`` for a legend."""
-    parts = labels.get(point, point).split("\n")
-    return f"point {point}" + (f" ({parts[1]} km/h, {parts[2]} N·m)" if len(parts) == 3 else "")
+    return f"point {point}" + (f" ({conds[point][0]:.0f} km/h, {conds[point][1]:.0f} N·m)" if point in conds else "")
 
 
-def _bars(ax, groups: dict, cats: list, labels: dict) -> None:
+def _bars(ax, groups: dict, cats: list, conds: dict) -> None:
     """Grouped bars of a categorical factor with few levels (on/off): one bar per value."""
     n = max(len(groups), 1)
     width = 0.7 / n
@@ -71,18 +75,18 @@ def _bars(ax, groups: dict, cats: list, labels: dict) -> None:
                     a.plot([x], [0.0], "x", ms=8, color="k", clip_on=False)
                     continue
                 a.bar(x, y, width=0.95 * width, color=f"C{gi % 10}",
-                      label=(_legend_point(point, labels) if point else None)
+                      label=(_legend_point(point, conds) if point else None)
                       if k == 0 and r is grp[0] else None)
                 a.annotate(_fmt(y, ".1f" if k == 0 else ".3f"), (x, y), xytext=(0, 2), textcoords="offset points",
                            ha="center", fontsize=7)
 
 
 def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path: Path,
-                 labels: dict[str, str] | None = None) -> None:
+                 conds: dict[str, tuple[float, float]] | None = None) -> None:
     """j_max and t_start against one swept factor (one line per condition point if crossed; bars
-    for a categorical factor of up to three values, e.g. on/off). ``labels``: tick or legend text
-    of the condition points (point_labels)."""
-    labels = labels or {}
+    for a categorical factor of up to three values, e.g. on/off). ``conds``: speed and ring torque
+    of the condition points, for ticks and legends (point_conditions)."""
+    conds = conds or {}
     values = [_value(r) for r in rows]
     numbers = [v for v in values if _is_number(v)]
     levels = [v for v in values if not _is_number(v)]
@@ -97,11 +101,11 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
         groups.setdefault(r["point"], []).append(r)
     bars = not numeric and len(cats) <= 3
     if bars:
-        _bars(ax, groups, cats, labels)
+        _bars(ax, groups, cats, conds)
     not_started_labelled = False
     for gi, (point, grp) in enumerate(groups.items() if not bars else ()):
         color = f"C{gi % 10}"
-        label = _legend_point(point, labels) if point else None
+        label = _legend_point(point, conds) if point else None
         pts = [(_value(r), _num(r["j_max"]), _num(r["t_start"]), r["status"]) for r in grp]
         if numeric:
             line = sorted((p for p in pts if _is_number(p[0])), key=lambda p: p[0])
@@ -136,7 +140,7 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
             if _is_number(reference):
                 a.axvline(reference, color="0.5", ls=":", lw=1.2, label="base" if a is ax[0] else None)
         else:
-            a.set_xticks(range(len(cats)), [labels.get(c, _fmt_value(c)) if factor == POINT_KEY else _fmt_value(c)
+            a.set_xticks(range(len(cats)), [_tick_point(c, conds) if factor == POINT_KEY else _fmt_value(c)
                                             for c in cats], fontsize=8 if factor == POINT_KEY else None)
             a.set_xlim(-0.5, len(cats) - 0.5)
             if reference in cats:
@@ -154,10 +158,11 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
     plt.close(fig)
 
 
-def variant_figure(title: str, rows: list[dict], path: Path, labels: dict[str, str] | None = None) -> None:
+def variant_figure(title: str, rows: list[dict], path: Path,
+                   conds: dict[str, tuple[float, float]] | None = None) -> None:
     """Grouped bars: j_max and t_start per condition point (or per variant), one colour per variant.
-    ``labels``: tick text of the condition points (point_labels)."""
-    labels = labels or {}
+    ``conds``: speed and ring torque of the condition points, for the ticks (point_conditions)."""
+    conds = conds or {}
     variants = list(dict.fromkeys(_value(r) for r in rows))
     points = list(dict.fromkeys(r["point"] for r in rows))
     crossed = points != [""]
@@ -181,8 +186,8 @@ def variant_figure(title: str, rows: list[dict], path: Path, labels: dict[str, s
             a.bar(xs, ys, width=width * 0.95, color=f"C{vi % 10}", label=str(var) if k == 0 else None)
     for a in ax:
         if crossed:
-            a.set_xticks(range(len(points)), [labels.get(p, p) for p in points], fontsize=7 if labels else None)
-            a.set_xlabel(POINT_AXIS if labels else "start condition point")
+            a.set_xticks(range(len(points)), [_tick_point(p, conds) for p in points], fontsize=7 if conds else None)
+            a.set_xlabel(POINT_AXIS if conds else "start condition point")
         else:
             a.set_xticks(range(len(variants)), [str(v) for v in variants], rotation=15)
         a.set_ylim(bottom=0.0)

@@ -13,7 +13,7 @@ from twin import outdir
 from twin.workflows.runs.doc import Doc, factor_label
 
 from .cells import J_LABEL, T_LABEL, _engine_model, _fmt, _fmt_value, _ignored, _is_number, _num, _slug, _value
-from .figures import POINT_KEY, draw_figures, point_labels, sweep_figure, variant_figure
+from .figures import POINT_KEY, draw_figures, point_conditions, sweep_figure, variant_figure
 
 FIG_DIR = "figures"
 
@@ -117,7 +117,7 @@ def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path, fig
               "the indexes cannot change along this factor.")
     points = [v for v in spec.sweep.get(POINT_KEY, [])] + list(spec.points or [])
     figures.append((sweep_figure, (f"{spec.title}: {factor}", factor, rows, ref, fig,
-                                   point_labels(spec.base, points))))
+                                   point_conditions(spec.base, points))))
     crossed = any(r["point"] for r in rows)
     table = []
     for r in rows:
@@ -137,7 +137,7 @@ def _variant_section(doc: Doc, spec, rows: list[dict], fig: Path, figures: list)
     if ignored:
         doc.p(f"Note: engine model `{_engine_model(rows)}` does not use "
               + ", ".join(f"`{k}`" for k in sorted(ignored)) + ".")
-    figures.append((variant_figure, (spec.title, rows, fig, point_labels(spec.base, spec.points or []))))
+    figures.append((variant_figure, (spec.title, rows, fig, point_conditions(spec.base, spec.points or []))))
     names = [n for n, _ in spec.variants]
     if spec.points:
         for col, label, f in (("j_max", J_LABEL, ".1f"), ("t_start", T_LABEL, ".3f")):

@@ -42,8 +42,8 @@ from typing import Any, TextIO
 
 from twin.errors import HevtwinError, ScenarioError
 from twin.scenario import SCHEMA, Scenario, _flatten, read_toml, validate_key
-from twin.workflows.runs.batch import (Run, claim_out, default_workers, execute_runs, folder_locked,
-                                       make_run)
+from twin.workflows.runs.batch import Run, claim_out, execute_runs, folder_locked, make_run
+from twin.workflows.runs.executors import default_workers
 from twin.workflows.runs.factors import check_top_keys, fail as _fail
 from twin.workflows.runs.table import POINT_KEY, TABLE
 

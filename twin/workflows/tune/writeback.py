@@ -83,6 +83,7 @@ def update_toml_text(text: str, tables: dict[str, dict[str, Any]], comment: str 
 def check_write_back(target: str | Path) -> Path:
     """Before the ladder runs: the write-back target is a TOML file that can be updated (or created)."""
     from twin.errors import OutputError
+    from twin.outdir import check_creatable
     from twin.scenario import read_toml
     target = Path(target)
     if target.is_dir():
@@ -92,11 +93,7 @@ def check_write_back(target: str | Path) -> Path:
         if not os.access(target, os.W_OK):
             raise OutputError(f"--write-back {target}: not writable")
     else:
-        base = target.parent if str(target.parent) else Path(".")
-        while not base.exists() and base != base.parent:
-            base = base.parent
-        if not base.is_dir() or not os.access(base, os.W_OK):
-            raise OutputError(f"--write-back {target}: cannot create it in {base}")
+        check_creatable(Path(os.path.abspath(target)).parent, target, "--write-back")
     return target
 
 
