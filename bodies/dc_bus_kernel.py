@@ -148,6 +148,12 @@ def sample(S, P, dt, t1_Nm, w1, t2_Nm, w2):
 
 # --- between the Python objects and the vectors (once per run / per advance_to call) ---------------
 
+def motor_blocks(mg1, mg2) -> np.ndarray:
+    """The motor blocks of the parameter vector (MG1 at ``MG1``, MG2 at ``MG2``) of two
+    :class:`bodies.pmsm.PMSM`: the speed-context, then the loss parameters of each."""
+    return np.asarray([*mg1._k_ctx, *mg1._k_loss, *mg2._k_ctx, *mg2._k_loss], dtype=float)
+
+
 def pack(bus) -> np.ndarray | None:
     """The parameter vector of a DcBus with two PMSMs and a Battery with its compiled table point;
     None when one of them is something else (the reference then runs)."""
@@ -158,7 +164,7 @@ def pack(bus) -> np.ndarray | None:
     if kp is None:
         return None
     ta, sa, ocv, res, n_cells, r_conn, d1a, d1, d2a, d2, d3a, d3, d4a, d4, u_max, u_min, i_c, i_d = kp
-    head = [*mg1._k_ctx, *mg1._k_loss, *mg2._k_ctx, *mg2._k_loss,
+    head = [*motor_blocks(mg1, mg2).tolist(),
             b.capacity_Ah, n_cells, r_conn, u_max, u_min, i_c, i_d,
             len(ta), len(sa), len(d1a), len(d2a), len(d3a), len(d4a)]
     assert len(head) == P_TABLES

@@ -22,6 +22,10 @@ class EngineModel(Protocol):
     def mean_motoring_torque_Nm(self, omega_rad_s): ...
     """Cycle-mean motoring torque at constant speed [N·m] (the ECU's engine map)."""
 
+    def motoring_map_params(self) -> dict: ...
+    """What mean_motoring_torque_Nm computes, as data for the ECU's compiled map
+    (controllers.ecu_kernel.engine_map): ``kind`` "polynomial" or "table" and its numbers."""
+
     def build_maps(self) -> None: ...
     """Build what the model needs before the clock starts (maps); may do nothing."""
 

@@ -11,15 +11,22 @@ drives the vehicle forward). With the lever relations
 the rigid gear set's torque balances on ring and carrier give the basic
 control (BC) law below, and inverted, the engine-torque estimator of the
 torque-compensation control.
+
+Each law here is a plain function on floats (and a :class:`Lever`), compiled in place with numba
+(the ECU's sample, controllers/ecu_kernel.py, calls the compiled ones); ``HEVTWIN_PYTHON_ECU=1``
+keeps them interpreted, the reference.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
+
+from bodies.jit import compile_kernels
+from bodies.jit import pymax as _pymax
+from bodies.jit import pymin as _pymin
 
 
-@dataclass(frozen=True)
-class Lever:
+class Lever(NamedTuple):
     """What the controller knows of the plant: ratios and lumped inertias [kg m^2]."""
     i1: float
     i2: float
@@ -66,10 +73,23 @@ def keep_ring_torque(t_mg1: float, t_mg2: float, t_mg1_max: float, lv: Lever) ->
     (i1 < 0: less MG1 torque means *more* drive at the ring) and MG2 keeps pushing against the
     carrier for a torque MG1 no longer balances. The re-split keeps the ring torque and leaves
     the carrier more cranking torque than plain clipping (still less than demanded)."""
-    t1 = max(-t_mg1_max, min(t_mg1_max, t_mg1))
+    t1 = _pymax(-t_mg1_max, _pymin(t_mg1_max, t_mg1))
     return t1, t_mg2 - lv.i1 * (t1 - t_mg1) / lv.i2
 
 
 def ev_torques(t_ring_req: float, lv: Lever) -> tuple[float, float]:
     """Stage 1 (carrier held by B1): MG2 alone drives the ring, T_R = -i2·T_MG2."""
     return 0.0, -t_ring_req / lv.i2
+
+
+def _build():
+    global _pymax, _pymin, scurve_alpha, bc_torques, estimate_engine_torque, keep_ring_torque, ev_torques
+    import numba as _numba
+    _jit = _numba.njit(cache=True)
+    _pymax, _pymin = _jit(_pymax), _jit(_pymin)
+    scurve_alpha, bc_torques, estimate_engine_torque = _jit(scurve_alpha), _jit(bc_torques), \
+        _jit(estimate_engine_torque)
+    keep_ring_torque, ev_torques = _jit(keep_ring_torque), _jit(ev_torques)
+
+
+COMPILED = compile_kernels("HEVTWIN_PYTHON_ECU", _build, "controllers.basic_control (BC law)")

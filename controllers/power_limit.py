@@ -1,8 +1,9 @@
 """Motor torque limitation by the torque envelopes and the battery power limits.
 
-No Exudyn. Runs in the ECU at every sample (1 kHz). With two PMSMs the search runs compiled
-(``controllers/power_limit_kernel.py``, numba, the same arithmetic); the plain-Python functions
-below are its reference, selected by ``HEVTWIN_PYTHON_ECU=1`` (and used for other motor objects).
+No Exudyn. Runs in the ECU at every sample (1 kHz). The search is written once, in
+``controllers/power_limit_kernel.py`` (compiled in place; interpreted under
+``HEVTWIN_PYTHON_ECU=1``, the reference); :func:`limit_motor_torques` is its view for two
+:class:`bodies.pmsm.PMSM` (checked inputs, named constraints).
 
 Power coupling through the gear set (docs/model.md §1, §7)
 -----------------------------------------------------
@@ -93,7 +94,6 @@ from . import power_limit_kernel as _kernel
 
 I1_DEFAULT = -3.179     # docs/model.md §1: i1 = −r_R/r_S1
 I2_DEFAULT = 2.342      # docs/model.md §1: i2 = +r_R/r_S2
-_MAX_ITER = 60
 
 
 def ring_torque_Nm(T1, T2, i1=I1_DEFAULT, i2=I2_DEFAULT):
@@ -117,75 +117,7 @@ def carrier_speed_rad_s(omega1, omega2, i1=I1_DEFAULT, i2=I2_DEFAULT):
     return (i2 * omega1 - i1 * omega2) / (i2 - i1)
 
 
-def _at_speed(mg, omega, u_dc_V):
-    """(envelope [N·m], torque -> electrical power [W]) of a motor at one speed and bus voltage.
-
-    A :class:`bodies.pmsm.PMSM` computes its speed-dependent part once (fast path);
-    any other object with ``max_torque_Nm(omega, u_dc)`` and
-    ``electrical_power_W(T, omega, u_dc)`` works through those.
-    """
-    ctx = getattr(mg, "_ctx", None)
-    if ctx is not None:
-        c = ctx(omega, u_dc_V)
-        pw = mg._power_ctx
-        return c.t_max, lambda T: pw(T, c)
-    return mg.max_torque_Nm(omega, u_dc_V), lambda T: mg.electrical_power_W(T, omega, u_dc_V)
-
-
-def _solve(g, x_ok, r_ok, x_bad, r_bad, tol_W):
-    """Point between x_ok (g <= 0) and x_bad (g > 0) with −tol_W <= g <= 0.
-
-    ``g(x) -> (violation, payload)``; ``r_ok``/``r_bad`` are those results at the
-    bracket ends. False position with the Illinois modification (the weight of an
-    end kept twice in a row is halved); a bisection step if an iterate leaves
-    the bracket. Returns (x, (violation, payload)) on the admissible side and the
-    number of evaluations.
-    """
-    g_ok, g_bad = r_ok[0], r_bad[0]          # interpolation weights (Illinois-modified)
-    n = 0
-    kept = 0                                 # +1: x_ok kept last time, −1: x_bad kept
-    while n < _MAX_ITER and r_ok[0] < -tol_W and abs(x_bad - x_ok) > 1e-12:
-        x = x_ok - g_ok * (x_bad - x_ok) / (g_bad - g_ok)
-        if not min(x_ok, x_bad) < x < max(x_ok, x_bad):
-            x = 0.5 * (x_ok + x_bad)
-        r = g(x)
-        n += 1
-        if r[0] > 0.0:
-            x_bad, r_bad, g_bad = x, r, r[0]
-            if kept == 1:
-                g_ok *= 0.5
-            kept = 1
-        else:
-            x_ok, r_ok, g_ok = x, r, r[0]
-            if kept == -1:
-                g_bad *= 0.5
-            kept = -1
-    return x_ok, r_ok, n
-
-
 RULES = ("per_motor", "net")
-
-
-def limit_one_motor(T, power_of, charge_max_W, discharge_max_W, tol_W=1.0):
-    """Torque of one motor scaled toward 0 so its own electrical power [W] lies in
-    [−charge_max_W, +discharge_max_W]. ``power_of(T) -> P_W``. Returns (T, P_W, active)
-    with active "charge_limit" / "discharge_limit" / None, and the number of evaluations."""
-    P = power_of(T)
-    if -charge_max_W <= P <= discharge_max_W:
-        return T, P, None, 1
-    if P > discharge_max_W:
-        limit, viol = "discharge_limit", (lambda q: q - discharge_max_W)
-    else:
-        limit, viol = "charge_limit", (lambda q: -charge_max_W - q)
-
-    def at(k):
-        q = power_of(k * T)
-        return viol(q), (k * T, q)
-    r0 = at(0.0)
-    if r0[0] > 0.0:                  # idle losses alone exceed the limit: no torque at all
-        return 0.0, r0[1][1], limit, 2
-    k, r, n = _solve(at, 0.0, r0, 1.0, (viol(P), (T, P)), tol_W)
-    return r[1][0], r[1][1], limit, n + 2
 
 
 def limit_motor_torques(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V,
@@ -208,40 +140,33 @@ def limit_motor_torques(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V,
         raise ValueError("limit_motor_torques: tol_W must be positive")
     if rule not in RULES:
         raise ValueError(f"limit_motor_torques: rule {rule!r} is not one of {', '.join(RULES)}")
-    if _kernel.COMPILED:
-        r = _compiled(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
-                      i1, i2, tol_W, rule)
-        if r is not None:
-            return r
-    return _limit_motor_torques_py(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W,
-                                   discharge_max_W, i1, i2, tol_W, rule)
+    return _search(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
+                   i1, i2, tol_W, rule)
 
 
 _LIMIT_NAMES = (None, "discharge_limit", "charge_limit")
 
 
-def _motor_args(mg, omega, u_dc_V):
-    """(speed context [omega, we, psi2, id_env, t_max], loss parameters) of a PMSM for the compiled
-    search, or None (not a PMSM, or no operating point at this speed: the reference runs)."""
+def _motor_args(name, mg, omega, u_dc_V):
+    """(speed context [omega, we, psi2, id_env, t_max], loss parameters) of a PMSM for the search."""
     k = getattr(mg, "_k_loss", None)
     if k is None or getattr(mg, "_ctx", None) is None:
-        return None
+        raise ValueError(f"limit_motor_torques: {name} must be a bodies.pmsm.PMSM, got {type(mg).__name__}")
     c = mg._ctx(omega, u_dc_V)
     if not c.feasible:
-        return None
+        raise ValueError(f"limit_motor_torques: {name} at {omega:.4g} rad/s is beyond its field-weakening "
+                         f"limit at u_dc = {u_dc_V:.4g} V")
     ka = mg.__dict__.get("_k_loss_array")
     if ka is None:
         ka = mg._k_loss_array = np.array(k, dtype=float)
     return np.array((c.omega, c.we, c.psi2, c.id_env, c.t_max)), ka
 
 
-def _compiled(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
-              i1, i2, tol_W, rule):
-    """limit_motor_torques through controllers.power_limit_kernel.limit (same result and ``info``)."""
-    a1 = _motor_args(mg1, omega1, u_dc_V)
-    a2 = _motor_args(mg2, omega2, u_dc_V) if a1 is not None else None
-    if a2 is None:
-        return None
+def _search(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
+            i1, i2, tol_W, rule):
+    """limit_motor_torques through controllers.power_limit_kernel.limit, its ``info`` by name."""
+    a1 = _motor_args("mg1", mg1, omega1, u_dc_V)
+    a2 = _motor_args("mg2", mg2, omega2, u_dc_V)
     per = rule == "per_motor"
     o = _kernel.limit(float(T1_cmd), float(T2_cmd), a1[0], a1[1], a2[0], a2[1], float(u_dc_V),
                       float(charge_max_W), float(discharge_max_W), float(i1), float(i2), float(tol_W), per)
@@ -256,107 +181,4 @@ def _compiled(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, di
             "ring_torque_cmd_Nm": D0, "carrier_torque_cmd_Nm": C0,
             "shift": shift, "scale": scale, "feasible": feas != 0.0, "evaluations": int(evals),
             "per_motor": tuple(per_motor)}
-    return T1, T2, info
-
-
-def _limit_motor_torques_py(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
-                            i1, i2, tol_W, rule):
-    """limit_motor_torques in plain Python: the reference of controllers.power_limit_kernel.limit
-    (``HEVTWIN_PYTHON_ECU=1``), and the path for motors that are not PMSMs."""
-    t1m, p1f = _at_speed(mg1, omega1, u_dc_V)
-    t2m, p2f = _at_speed(mg2, omega2, u_dc_V)
-    constraints = []
-    T1 = min(max(T1_cmd, -t1m), t1m)
-    T2 = min(max(T2_cmd, -t2m), t2m)
-    if T1 != T1_cmd:
-        constraints.append("mg1_envelope")
-    if T2 != T2_cmd:
-        constraints.append("mg2_envelope")
-
-    per_motor = []
-    if rule == "per_motor":
-        T1, P1, a1, n1 = limit_one_motor(T1, p1f, charge_max_W, discharge_max_W, tol_W)
-        T2, P2, a2, n2 = limit_one_motor(T2, p2f, charge_max_W, discharge_max_W, tol_W)
-        per_motor = [f"mg{k}_{a}" for k, a in ((1, a1), (2, a2)) if a]
-    else:
-        P1, P2 = p1f(T1), p2f(T2)
-    P = P1 + P2
-    D0, C0 = ring_torque_Nm(T1, T2, i1, i2), carrier_torque_Nm(T1, T2, i1, i2)
-    if per_motor:
-        constraints = per_motor + constraints
-    info = {"_per_motor_limits": (p1f, p2f, charge_max_W, discharge_max_W) if rule == "per_motor" else None,"active": None, "constraints": (), "P_W": P, "P1_W": P1, "P2_W": P2,
-            "ring_torque_Nm": D0, "carrier_torque_Nm": C0,
-            "ring_torque_cmd_Nm": D0, "carrier_torque_cmd_Nm": C0,
-            "shift": 0.0, "scale": 1.0, "feasible": True, "evaluations": 2,
-            "per_motor": tuple(per_motor)}
-
-    if P > discharge_max_W:
-        limit = "discharge_limit"
-
-        def viol(P):
-            return P - discharge_max_W
-    elif P < -charge_max_W:
-        limit = "charge_limit"
-
-        def viol(P):
-            return -charge_max_W - P
-    else:
-        info["constraints"] = tuple(constraints)
-        info["active"] = constraints[0] if constraints else None
-        info.pop("_per_motor_limits", None)
-        return T1, T2, info
-
-    constraints.insert(0, limit)
-    evals = 2
-
-    def at(a, b):
-        """(violation, (T1, T2, P1, P2)) at torques (a, b)."""
-        q1, q2 = p1f(a), p2f(b)
-        return viol(q1 + q2), (a, b, q1, q2)
-
-    # a. shift along the D-preserving direction, C -> (1 − s)·C, s in [0, s_max]
-    a1 = -C0 * i2 / (i2 - i1)
-    a2 = C0 * i1 / (i2 - i1)
-    s_max = 1.0
-    for T, a, tm in ((T1, a1, t1m), (T2, a2, t2m)):
-        if a > 0.0:
-            s_max = min(s_max, (tm - T) / a)
-        elif a < 0.0:
-            s_max = min(s_max, (T + tm) / -a)
-    s_max = max(s_max, 0.0)
-    r0 = (viol(P), (T1, T2, P1, P2))
-    s = 0.0
-    r_base = r0
-    if C0 != 0.0 and s_max > 0.0:
-        rs = at(T1 + s_max * a1, T2 + s_max * a2)
-        evals += 1
-        if rs[0] <= 0.0:
-            s, r, n = _solve(lambda x: at(T1 + x * a1, T2 + x * a2), s_max, rs, 0.0, r0, tol_W)
-            return _finish(r[1], i1, i2, info, constraints, s, 1.0, evals + n)
-        if rs[0] < r0[0]:
-            s, r_base = s_max, rs
-
-    # b. scale both toward zero, (T1, T2) = k·base, k in [0, 1]
-    b1, b2 = r_base[1][0], r_base[1][1]
-    rz = at(0.0, 0.0)
-    evals += 1
-    if rz[0] > 0.0:
-        info["feasible"] = False
-        return _finish(rz[1], i1, i2, info, constraints, s, 0.0, evals)
-    k, r, n = _solve(lambda x: at(x * b1, x * b2), 0.0, rz, 1.0, r_base, tol_W)
-    return _finish(r[1], i1, i2, info, constraints, s, k, evals + n)
-
-
-def _finish(point, i1, i2, info, constraints, shift, scale, evals):
-    T1, T2, P1, P2 = point
-    lims = info.get("_per_motor_limits")
-    if lims is not None:             # the net rule's shift may push one motor past its own limit again
-        T1, P1, _, n1 = limit_one_motor(T1, lims[0], lims[2], lims[3])
-        T2, P2, _, n2 = limit_one_motor(T2, lims[1], lims[2], lims[3])
-        evals += n1 + n2
-    info.update(active=constraints[0], constraints=tuple(constraints), P_W=P1 + P2, P1_W=P1, P2_W=P2,
-                ring_torque_Nm=ring_torque_Nm(T1, T2, i1, i2),
-                carrier_torque_Nm=carrier_torque_Nm(T1, T2, i1, i2),
-                shift=shift, scale=scale, evaluations=evals)
-    info.pop("_per_motor_limits", None)
     return T1, T2, info

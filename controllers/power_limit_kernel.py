@@ -1,22 +1,16 @@
-"""The battery-limit search of :func:`controllers.power_limit.limit_motor_torques`, compiled with
-numba, beside its plain-Python reference.
+"""The battery-limit search of :func:`controllers.power_limit.limit_motor_torques`, written once:
+plain Python on floats and float arrays, compiled in place with numba (``HEVTWIN_PYTHON_ECU=1``
+keeps it interpreted, the reference). The rule is described in controllers/power_limit.py.
 
-The functions below are plain Python on floats and float arrays only: the same arithmetic, in the
-same order, as ``limit_motor_torques`` / ``limit_one_motor`` / ``_solve`` of
-``controllers.power_limit`` with two :class:`bodies.pmsm.PMSM` motors, whose electrical power
-``T·ω + copper + iron + inverter`` is the compiled :func:`bodies.pmsm_kernel.losses` (so the whole
-bracketed false-position search is one compiled call). Each motor is passed as its speed context
-``m = [omega, we, psi2, id_env, t_max]`` (feasible contexts only) and its loss parameters
-``k = PMSM._k_loss``. The result is a float array, decoded into the reference's ``info`` by
-``controllers.power_limit``:
+Two :class:`bodies.pmsm.PMSM` motors, whose electrical power ``T·ω + copper + iron + inverter`` is
+the compiled :func:`bodies.pmsm_kernel.losses` (so the whole bracketed false-position search is one
+compiled call). Each motor is passed as its speed context ``m = [omega, we, psi2, id_env, t_max]``
+(feasible contexts only) and its loss parameters ``k = PMSM._k_loss``. The result is a float array,
+decoded into ``info`` by ``controllers.power_limit``:
 
     [T1, T2, P1, P2, D0, C0 (commanded, after the envelope clip), shift, scale, feasible, evaluations,
      limit (0 none, 1 discharge, 2 charge), mg1 per-motor limit, mg2 per-motor limit (same codes),
      mg1 envelope, mg2 envelope]
-
-``HEVTWIN_PYTHON_ECU=1`` (or no numba, or motors that are not PMSMs, or a speed beyond the
-field-weakening limit) runs the Python reference instead. ``tests/equivalence/test_power_limit_kernel.py``
-checks the two against each other.
 """
 from __future__ import annotations
 
@@ -193,6 +187,6 @@ def _build():
                         "float64, float64, float64, float64, float64, float64, boolean)", cache=True)(limit)
 
 
-# HEVTWIN_PYTHON_ECU=1 (or an interpreted PMSM): the plain-Python reference of controllers.power_limit
+# HEVTWIN_PYTHON_ECU=1 (or an interpreted PMSM): interpreted, the reference
 COMPILED = _pk.COMPILED and compile_kernels("HEVTWIN_PYTHON_ECU", _build,
                                              "controllers.power_limit_kernel (battery-limit search)")

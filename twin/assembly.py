@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from functools import partial
 
 import numpy as np
 
@@ -16,7 +15,7 @@ from bodies.engine_friction import ignition_speed_rad_s
 from bodies.engine_mean import MeanEngine
 from bodies.layout import INDEX, N_DOF
 from bodies.pmsm import PMSM
-from controllers.ecu import ECU, EcuConfig, battery_aware_limit
+from controllers.ecu import ECU, EcuConfig
 
 from . import linear, parameters
 from .errors import ScenarioError
@@ -137,11 +136,8 @@ def build_components(sc: Scenario, auto_start: bool = True) -> Components:
     cfg = ecu_config(sc, p, ring_demand, ign)
     if not auto_start:
         cfg = replace(cfg, release_time_s=math.inf)
-    ecu = ECU(cfg, p.lever, lambda w: float(engine.mean_motoring_torque_Nm(w)), mg1, mg2,
-              battery.power_limits_W, partial(battery_aware_limit, i1=p.lever.i1, i2=p.lever.i2,
-                                              rule=sc["battery.limit_rule"]))
-    ecu.seq.release_time_s = cfg.release_time_s
     engine.build_maps()              # e.g. motoring + heat-release maps, before the clock starts
+    ecu = ECU(cfg, p.lever, engine.motoring_map_params(), mg1, mg2, battery.power_limits_W)
     q0, w0, t_mg = initial_state(p, v0, ring_demand)
     ecu.t_cmd = ecu.t_est = t_mg
     return Components(p, v0, ring_demand, engine, (mg1, mg2), battery, bus, ign, ecu, q0, w0, t_mg)

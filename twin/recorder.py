@@ -75,7 +75,7 @@ def raw_run(sim, series: dict) -> RawRun:
     diag = engine.diagnostics()
     if diag is not None:
         sim.engine_info["peak_cylinder_pressure_MPa"] = diag["peak_pressure_max_Pa"] / 1e6
-    return RawRun(series=series, ecu_log=sim.log.columns(), stage_start_s=dict(ecu.seq.stage_start_s),
+    return RawRun(series=series, ecu_log=sim.log.columns(), stage_start_s=ecu.stage_start_s,
                   status=status, message=message, sim_time_s=float(series["t"][-1]), wall_s=sim.wall_s,
                   ignored_keys=list(engine.ignored_keys),
                   electrical={"battery_chemical_J": battery.energy_chemical_J, "battery_loss_J": battery.loss_J,
@@ -124,7 +124,7 @@ def outputs(sim) -> dict:
     acceleration [m/s²], motor commands and actual torques, engine and brake torques [N·m],
     battery and bus values of the last ECU sample."""
     plant, mbs, t = sim.plant, sim.plant.mbs, sim.time_s
-    out = {"t_s": t, "stage": sim.ecu.seq.stage, "stage_name": STAGE_NAMES[sim.ecu.seq.stage],
+    out = {"t_s": t, "stage": sim.ecu.stage, "stage_name": STAGE_NAMES[sim.ecu.stage],
            "fired": sim.ecu.fired, "done": sim.done}
     for name in DOFS:
         out[f"w_{name}_rad_s"] = plant.speed(name)

@@ -127,27 +127,23 @@ class SampleChain:
         if type(road) is not vehicle.RoadLoad:
             return None
         pb = _bus.pack(sim.bus)
-        pe = _ecu.pack(sim.ecu, sim.engine, pb)
-        if pb is None or pe is None:
+        if pb is None:
             return None
+        ecu = sim.ecu
         mbs = plant.mbs
         idx = [mbs.GetNodeODE2Index(plant.nodes[INDEX[name]]) for name in MEASURED]
         after = sim.after if sim.stop_after_ignition else math.inf
         head = [*idx, sim.p.i0, float(road.active), road.k_v, road.aero, road.roll, road.grade, road.band,
                 plant.mg1.tau, plant.mg2.tau, sim.ts, after, HEADER_SIZE, HEADER_SIZE + len(pb)]
         assert len(head) == HEADER_SIZE
-        P = np.concatenate([np.asarray(head, dtype=float), pb, pe])
-        signed, band = _ecu.map_tanh_argument(pe)
-        return cls(P, bool(signed), float(band), not sim.ecu.cfg.compensation)
+        P = np.concatenate([np.asarray(head, dtype=float), pb, ecu.P])
+        return cls(P, ecu.map_signed, ecu.map_band, not ecu.cfg.compensation)
 
     def tanh_input(self, w_e: float) -> float:
         """numpy's tanh of the engine map's band argument where it is not ±1 (else unused: 0)."""
         if not self.need_tanh:
             return 0.0
-        x = (w_e if self.map_signed else abs(w_e)) / self.map_band
-        if -_ecu.TANH_EXACT < x < _ecu.TANH_EXACT:
-            return np.tanh(x)
-        return 0.0
+        return _ecu.map_tanh_input(w_e, self.map_signed, self.map_band)
 
     def pull(self, sim) -> None:
         """The state vector from the Simulation's objects, with what the step-wise API changes
@@ -158,7 +154,7 @@ class SampleChain:
         S[L_CMD1], S[L_TK1], S[L_T1] = mg1.cmd, mg1.t_k_val, mg1.t_k
         S[L_CMD2], S[L_TK2], S[L_T2] = mg2.cmd, mg2.t_k_val, mg2.t_k
         _bus.pull(sim.bus, S[S_BUS:S_ECU])
-        _ecu.pull(sim.ecu, S[S_ECU:])
+        S[S_ECU:] = sim.ecu.S
 
     def push(self, sim) -> None:
         """The Simulation's objects from the state vector (after a call of advance_to)."""
@@ -167,4 +163,4 @@ class SampleChain:
         for mg, (c, tk_val, tk) in ((sim.plant.mg1, v[0:3]), (sim.plant.mg2, v[3:6])):
             mg.cmd, mg.t_k_val, mg.t_k = c, tk_val, tk
         _bus.push(S[S_BUS:S_ECU], sim.bus)
-        _ecu.push(S[S_ECU:], sim.ecu)
+        sim.ecu.S[:] = S[S_ECU:]

@@ -9,7 +9,6 @@ and retry policy (twin/solver.py), the record (twin/recorder.py).
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import exudyn as exu
 
@@ -99,15 +98,15 @@ class Simulation:
     # --- external inputs ------------------------------------------------------------------------
     def set_ring_demand(self, torque_Nm: float) -> None:
         """Drive torque the ring must deliver [N·m] (> 0 drives the car), from the next ECU sample."""
-        self.ecu.cfg = replace(self.ecu.cfg, ring_demand_Nm=float(torque_Nm))
+        self.ecu.ring_demand_Nm = float(torque_Nm)
 
     def request_engine_start(self) -> bool:
         """Start the built-in start sequence (B1 release, cranking, ignition) at the next ECU
         sample; False if it has already begun."""
-        seq = self.ecu.seq
-        if seq.stage != EV:
+        ecu = self.ecu
+        if ecu.stage != EV:
             return False
-        seq.release_time_s = min(seq.release_time_s, self.state["next"])
+        ecu.release_time_s = min(ecu.release_time_s, self.state["next"])
         return True
 
     def set_battery_limits(self, charge_kW: float | None = None, discharge_kW: float | None = None) -> None:

@@ -26,9 +26,10 @@ def test_the_switch_reaches_every_kernel():
     """Under the switch no kernel is compiled (so the subset above really ran the interpreted laws)."""
     code = ("import bodies.pmsm_kernel as a, bodies.battery_kernel as b, bodies.dc_bus_kernel as c, "
             "controllers.power_limit_kernel as d, controllers.ecu_kernel as e, twin.sample_kernel as f, "
-            "twin.butterworth as g; print(a.COMPILED, b.COMPILED, c.COMPILED, d.COMPILED, e.COMPILED, "
-            "f.COMPILED, g.COMPILED)")
+            "twin.butterworth as g, controllers.basic_control as h, controllers.sequencer as i; "
+            "print(a.COMPILED, b.COMPILED, c.COMPILED, d.COMPILED, e.COMPILED, f.COMPILED, g.COMPILED, "
+            "h.COMPILED, i.COMPILED)")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**os.environ, **SWITCH},
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-1000:]
-    assert out.stdout.split() == ["False"] * 7
+    assert out.stdout.split() == ["False"] * 9

@@ -1,6 +1,6 @@
 """The compiled per-ECU-sample chain (twin.sample_kernel with bodies.dc_bus_kernel and
-controllers.ecu_kernel) against its plain-Python reference (the DcBus, Battery and ECU classes,
-twin.sampler.ReferenceSampler): piece by piece on random in-range inputs, and whole runs (metrics,
+controllers.ecu_kernel) against its plain-Python reference (the DcBus and Battery classes and the
+ECU's view, twin.sampler.ReferenceSampler): piece by piece on random in-range inputs, and whole runs (metrics,
 series and ECU log bit-identical), one-shot and step-wise."""
 import numpy as np
 import pytest
@@ -64,59 +64,6 @@ def test_bus_kernel_is_the_python_bus():
     np.testing.assert_array_equal(S, before)
     with pytest.raises(ValueError):
         bus.sample(1e-3, 0.0, w_far, 0.0, 100.0)
-    sim.close()
-
-
-ECU_CASES = {
-    "cylinder": {},
-    "mean": {"engine.model": "mean"},
-    "compensation": {"engine.model": "mean", "control.compensation": True},
-    "rate limit": {"engine.model": "mean", "control.torque_rate_limit_Nm_s": 2000.0},
-    "ring priority": {"engine.model": "mean", "control.ring_priority": True},
-    "net rule": {"engine.model": "mean", "battery.limit_rule": "net"},
-}
-
-
-@pytest.mark.parametrize("case", ECU_CASES)
-def test_ecu_kernel_is_the_python_ecu(case):
-    """Random measurements (all stages: release, B1 opening, cranking through the ignition speed,
-    ECVT), random battery limits low enough for the limit search to run in many samples."""
-    sim = _sim(ECU_CASES[case])
-    ecu, bus, chain = sim.ecu, sim.bus, sim.sampler.chain
-    P = chain.P[int(chain.P[sample_kernel.C_ECU]):]
-    S = np.zeros(ecu_kernel.STATE_SIZE)
-    ecu.seq.release_time_s = 0.02
-    rng = np.random.default_rng(17)
-    ts = ecu.cfg.sample_time_s
-    seen, searched = set(), 0
-    w_e = 0.0
-    for k in range(1500):
-        t = (k + 1) * ts
-        u = float(rng.uniform(240.0, 320.0))
-        w1, w2 = _speeds(rng, ecu.mg1, ecu.mg2, u)
-        w_e = max(0.0, w_e + float(rng.normal(0.4, 3.0)))
-        w_wh, p_bus = float(rng.uniform(0, 120)), float(rng.uniform(-30e3, 40e3))
-        p_b1 = ecu.cfg.brake_apply_pressure_Pa if t < 0.05 else float(rng.uniform(0.0, 4e5))
-        if k % 3 == 0:
-            bus.battery.charge_limit_kW, bus.battery.discharge_limit_kW = rng.uniform(2.0, 60.0, size=2)
-        chg, dis = bus.battery.power_limits_W()
-        ecu_kernel.pull(ecu, S)
-        th = chain.tanh_input(w_e)
-        got = ecu_kernel.sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th)
-        want = ecu.sample(t, w_e, w1, w2, w_wh, p_b1, u, p_bus)
-        err, stage, c1, c2, brake, fire, alpha, t_eng, a_e, why = got
-        assert err == 0
-        assert (stage, fire, ecu_kernel.LIMITED_BY[why]) == (want["stage"], want["fire"], want["limited_by"])
-        assert [c1, c2, brake, alpha, t_eng, a_e] == pytest.approx(
-            [want[k] for k in ("t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "alpha_e_des", "t_eng_used",
-                               "alpha_e_meas")], rel=1e-9, abs=1e-9)
-        after = np.zeros_like(S)
-        ecu_kernel.pull(ecu, after)
-        np.testing.assert_allclose(S, after, rtol=1e-9, atol=1e-9)
-        seen.add(stage)
-        searched += why >= 3
-    assert seen == {1, 2, 3, 4}
-    assert searched > 50
     sim.close()
 
 

@@ -1,13 +1,14 @@
 """ECU building blocks: filtered differentiation, rate limit, envelope and the battery limit."""
 import math
 
+import numpy as np
 import pytest
 
 from bodies import datafile
 from bodies.pmsm import PMSM
 from controllers import basic_control as bc
-from controllers.ecu import ECU, EcuConfig, FilteredDerivative, battery_aware_limit
-from functools import partial
+from controllers import ecu_kernel
+from controllers.ecu import ECU, EcuConfig
 
 pytestmark = pytest.mark.reference     # also run under the interpreted switch (test_interpreted_path.py)
 
@@ -22,15 +23,20 @@ def make_ecu(rate=None, limits=(52.3e3, 78.8e3)):
                     brake_apply_pressure_Pa=1e6, brake_open_pressure_Pa=1e5, ignition_speed_rad_s=105.0,
                     ecvt_engine_speed_rad_s=126.0, ecvt_speed_gain_1_s=8.0, ecvt_alpha_max_rad_s2=400.0,
                     engine_demand_Nm=40.0, engine_lag_s=0.08, derivative_filter_s=0.005)
-    return ECU(cfg, LV, lambda w: -20.0, MG1, MG2, lambda: limits,
-               partial(battery_aware_limit, i1=LV.i1, i2=LV.i2))
+    friction = {"kind": "polynomial", "coefficients": (20.0, 0.0, 0.0), "band_rad_s": 1.0}
+    return ECU(cfg, LV, friction, MG1, MG2, lambda: limits)
 
 
 def test_filtered_derivative_of_ramp_converges_to_slope():
-    d = FilteredDerivative(1e-3, 5e-3)
+    S, ts = np.zeros(3), 1e-3
     for k in range(200):
-        v = d.update(3.0 * k * 1e-3)
+        v = ecu_kernel.derivative(S, 0, 3.0 * k * ts, ts / (5e-3 + ts), ts)
     assert v == pytest.approx(3.0, rel=1e-6)
+
+
+def test_voltage_that_is_not_positive_is_named():
+    with pytest.raises(ValueError, match="bus voltage"):
+        make_ecu().sample(0.0, 0.0, -230.0, 170.0, 18.0, 1e6, 0.0)
 
 
 def test_rate_limit_bounds_every_sample():
@@ -67,13 +73,15 @@ def test_discharge_limit_on_predicted_power():
 
 
 def test_far_inside_screen_is_conservative():
-    from controllers.ecu import far_inside
-    limits = (52.3e3, 78.8e3)
+    def far_inside(p, t_next, w_next, t_now, w_now, each=False):
+        return ecu_kernel.far_inside(p, *t_next, *w_next, *t_now, *w_now, 52.3e3, 78.8e3, each)
     # far from both limits, small change: skip the search
-    assert far_inside(10e3, (50.0, 100.0), (200.0, 150.0), (49.0, 99.0), (199.0, 150.0), limits)
+    assert far_inside(10e3, (50.0, 100.0), (200.0, 150.0), (49.0, 99.0), (199.0, 150.0))
     # near the discharge limit: search
-    assert not far_inside(60e3, (50.0, 100.0), (200.0, 150.0), (49.0, 99.0), (199.0, 150.0), limits)
+    assert not far_inside(60e3, (50.0, 100.0), (200.0, 150.0), (49.0, 99.0), (199.0, 150.0))
     # a large torque step (+20 kW mechanical) from a moderate power: search
-    assert not far_inside(30e3, (96.0, 200.0), (300.0, 100.0), (30.0, 100.0), (300.0, 100.0), limits)
+    assert not far_inside(30e3, (96.0, 200.0), (300.0, 100.0), (30.0, 100.0), (300.0, 100.0))
     # charging side
-    assert not far_inside(-40e3, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), limits)
+    assert not far_inside(-40e3, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    # no measured power: never skipped
+    assert not far_inside(math.nan, (50.0, 100.0), (200.0, 150.0), (49.0, 99.0), (199.0, 150.0))

@@ -149,28 +149,9 @@ def test_infeasible_discharge_limit_gives_zero_torque(motors):
     assert info["P_W"] > 0.0
 
 
-class ConstantEfficiencyMotor:
-    """Duck-typed stand-in (no PMSM internals): constant-power envelope, fixed efficiency."""
-
-    def __init__(self, t_max, p_max, eta=0.9):
-        self.t_max, self.p_max, self.eta = t_max, p_max, eta
-
-    def max_torque_Nm(self, w, u_dc):
-        return min(self.t_max, self.p_max / max(abs(w), 1e-9))
-
-    def electrical_power_W(self, T, w, u_dc):
-        p = T * w
-        return p / self.eta if p > 0 else p * self.eta
-
-
-def test_any_motor_with_the_public_api_works():
-    mg1, mg2 = ConstantEfficiencyMotor(96.0, 42e3), ConstantEfficiencyMotor(246.0, 60e3)
-    w1, w2 = sun_speeds(100.0, 60.0)
-    T1c, T2c = split_for(80.0, 180.0)
-    T1, T2, info = limit_motor_torques(T1c, T2c, w1, w2, mg1, mg2, U_DC, 52.3e3, 10e3)
-    assert info["active"] == "discharge_limit"
-    assert total_power(mg1, mg2, T1, T2, w1, w2) == pytest.approx(10e3, abs=1.0)
-    assert ring_torque_Nm(T1, T2) == pytest.approx(80.0, rel=1e-12)
+def test_a_motor_that_is_not_a_pmsm_is_refused(motors):
+    with pytest.raises(ValueError, match="mg2 must be a bodies.pmsm.PMSM"):
+        limit_motor_torques(0.0, 0.0, 10.0, 10.0, motors[0], object(), U_DC, 1e4, 1e4)
 
 
 def test_bad_input_is_refused(motors):
