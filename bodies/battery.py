@@ -65,11 +65,15 @@ def terminal_current_A(P_W, E_V, R_ohm):
     it is accurate for small P. Raises ValueError if P > E²/(4R), the most the
     source can deliver.
     """
-    disc = E_V * E_V - 4.0 * R_ohm * P_W
-    if disc < 0.0:
-        raise ValueError(f"battery cannot deliver {P_W / 1e3:.3f} kW: the maximum at E_b = {E_V:.2f} V, "
-                         f"R_b = {R_ohm * 1e3:.2f} mOhm is E_b^2/(4 R_b) = {E_V * E_V / (4.0 * R_ohm) / 1e3:.3f} kW")
-    return 2.0 * P_W / (E_V + math.sqrt(disc))
+    i = _kernel.current_A(P_W, E_V, R_ohm)
+    if math.isnan(i):
+        raise ValueError(_beyond_max_power(P_W, E_V, R_ohm))
+    return i
+
+
+def _beyond_max_power(P_W, E_V, R_ohm) -> str:
+    return (f"battery cannot deliver {P_W / 1e3:.3f} kW: the maximum at E_b = {E_V:.2f} V, "
+            f"R_b = {R_ohm * 1e3:.2f} mOhm is E_b^2/(4 R_b) = {E_V * E_V / (4.0 * R_ohm) / 1e3:.3f} kW")
 
 
 def current_for_charge_power_A(P_W, E_V, R_ohm):
@@ -323,15 +327,15 @@ class Battery:
         if not math.isfinite(P):
             raise ValueError(f"battery: P_W must be finite, got {P_W!r}")
         E, R = self._e_r(self._soc, self._temp)
-        i = terminal_current_A(P, E, R)
-        soc_new = self._soc - 100.0 * i * dt / (3600.0 * self.capacity_Ah)
-        if not 0.0 <= soc_new <= 100.0:
+        err, soc_new, i, u, d_chem, d_term, d_loss, d_q = _kernel.step(self._soc, E, R, P, dt, self.capacity_Ah)
+        if err == _kernel.STEP_BEYOND_MAX_POWER:
+            raise ValueError(_beyond_max_power(P, E, R))
+        if err == _kernel.STEP_SOC_OUT:
             raise ValueError(f"battery: soc_pct would leave [0, 100] (-> {soc_new:.4f} %)")
-        u = E - i * R
-        self.energy_chemical_J += E * i * dt
-        self.energy_terminal_J += u * i * dt
-        self.loss_J += i * i * R * dt
-        self.charge_C += i * dt
+        self.energy_chemical_J += d_chem
+        self.energy_terminal_J += d_term
+        self.loss_J += d_loss
+        self.charge_C += d_q
         self._soc = soc_new
         self.current_A = i
         return u, i

@@ -10,6 +10,8 @@ at import (cache=True), or interpreted with ``HEVTWIN_PYTHON_ECU=1`` (the same f
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .jit import compile_kernels
@@ -66,15 +68,44 @@ def point(s, t, temp_axis, soc_axis, ocv, res, n_cells, r_conn, dtc_ax, dtc, dtd
     return E, R, charge_limit_W(E, R, U_max, i_c), discharge_limit_W(E, R, U_min, i_d)
 
 
+def current_A(P_W, E_V, R_ohm):
+    """Current I [A] (> 0 discharging) that delivers terminal power P = (E − I·R)·I: the smaller
+    root of R·I² − E·I + P = 0, written as 2P/(E + √(E² − 4RP)) so it is accurate for small P;
+    NaN if P > E²/(4R), the most the source can deliver."""
+    disc = E_V * E_V - 4.0 * R_ohm * P_W
+    if disc < 0.0:
+        return math.nan
+    return 2.0 * P_W / (E_V + math.sqrt(disc))
+
+
+STEP_OK, STEP_BEYOND_MAX_POWER, STEP_SOC_OUT = 0, 1, 2
+
+
+def step(soc_pct, E_V, R_ohm, P_W, dt_s, capacity_Ah):
+    """Hold terminal power P_W for dt_s with E_b, R_b of the step's start: (error, new SOC [%],
+    current [A], terminal voltage [V], chemical energy, terminal energy, I²R loss [J], charge [C]
+    of the step). error: STEP_BEYOND_MAX_POWER (P > E²/4R) or STEP_SOC_OUT (SOC would leave
+    [0, 100]); then the rest is unusable."""
+    i = current_A(P_W, E_V, R_ohm)
+    if math.isnan(i):
+        return STEP_BEYOND_MAX_POWER, soc_pct, i, i, 0.0, 0.0, 0.0, 0.0
+    soc_new = soc_pct - 100.0 * i * dt_s / (3600.0 * capacity_Ah)
+    if not 0.0 <= soc_new <= 100.0:
+        return STEP_SOC_OUT, soc_new, i, i, 0.0, 0.0, 0.0, 0.0
+    u = E_V - i * R_ohm
+    return STEP_OK, soc_new, i, u, E_V * i * dt_s, u * i * dt_s, i * i * R_ohm * dt_s, i * dt_s
+
+
 #: the interpreted forms (what Battery's construction uses, compiled or not)
 PY = {"bracket": bracket, "bilinear": bilinear, "linear": linear, "charge_limit_W": charge_limit_W,
       "discharge_limit_W": discharge_limit_W, "point": point}
 
 
 def _build():
-    global bracket, bilinear, linear, charge_limit_W, discharge_limit_W, point
+    global bracket, bilinear, linear, charge_limit_W, discharge_limit_W, point, current_A, step
     import numba as _numba
     _jit = _numba.njit(cache=True)
+    current_A, step = _jit(current_A), _jit(step)
     bracket = _jit(bracket)
     bilinear = _jit(bilinear)
     linear = _jit(linear)

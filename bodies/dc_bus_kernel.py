@@ -123,18 +123,13 @@ def sample(S, P, dt, t1_Nm, w1, t2_Nm, w2):
         Pw = 0.5 * (p_bus + S[S_PB0])
         if not (math.isfinite(dt) and math.isfinite(Pw)) or dt < 0.0:
             return 1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        disc = E * E - 4.0 * R * Pw
-        if disc < 0.0:
+        err, soc_new, i, ub, d_chem, d_term, d_loss, d_q = _bk.step(soc, E, R, Pw, dt, P[P_CAP])
+        if err:
             return 1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        i = 2.0 * Pw / (E + math.sqrt(disc))
-        soc_new = soc - 100.0 * i * dt / (3600.0 * P[P_CAP])
-        if not 0.0 <= soc_new <= 100.0:
-            return 1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        ub = E - i * R
-        S[S_ECHEM] += E * i * dt
-        S[S_ETERM] += ub * i * dt
-        S[S_LOSS_B] += i * i * R * dt
-        S[S_CHARGE] += i * dt
+        S[S_ECHEM] += d_chem
+        S[S_ETERM] += d_term
+        S[S_LOSS_B] += d_loss
+        S[S_CHARGE] += d_q
         S[S_SOC] = soc = soc_new
         S[S_CUR] = cur = i
         S[S_WORK] += 0.5 * (p_mech + S[S_PM0]) * dt

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from . import engine_friction as ef
+from . import engine_map
 
 _MATH_OPS = (abs, math.tanh, math.exp, max)
 
@@ -82,10 +83,9 @@ class MeanEngine:
         polynomial the plant applies, vectorised."""
         a0, a1, a2 = self._coef
         if type(omega_rad_s) is float:      # the ECU's per-sample call: the same arithmetic on a float
-            w = omega_rad_s
-            return -(a0 + a1 * abs(w) + a2 * w * w) * float(np.tanh(w / self._band))
+            return engine_map.polynomial_Nm(omega_rad_s, a0, a1, a2, float(np.tanh(omega_rad_s / self._band)))
         w = np.asarray(omega_rad_s, dtype=float)
-        return -(a0 + a1 * np.abs(w) + a2 * w * w) * np.tanh(w / self._band)
+        return engine_map.polynomial_Nm(w, a0, a1, a2, np.tanh(w / self._band))
 
     def motoring_map_params(self) -> dict:
         """What mean_motoring_torque_Nm computes, for the ECU's compiled sample

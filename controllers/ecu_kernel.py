@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from bodies import dc_bus_kernel as _bus
+from bodies import engine_map as _map
 from bodies.jit import compile_kernels
 from bodies.jit import pymax as _pymax
 from bodies.jit import pymin as _pymin
@@ -56,6 +57,7 @@ P_MAP = _E + 35             # table engines: speeds, then gas torques (P_NMAP ea
  S_DWH, S_CMD1, S_CMD2, S_EST1, S_EST2, S_FIRED, S_T_FIRE, S_HAS_WF, S_WF, S_LIMITED, S_STAGE, S_RELEASE,
  S_START_EV, S_START_RELEASE, S_START_CRANK, S_START_ECVT, S_RING) = range(28)
 STATE_SIZE = 28
+_polynomial, _friction, _table = _map.polynomial_Nm, _map.friction_Nm, _map.table_Nm
 ERR_VOLTAGE, ERR_MG1_SPEED, ERR_MG2_SPEED, ERR_LIMIT_INPUT = 1, 2, 3, 4
 
 
@@ -73,21 +75,16 @@ def engine_map(P, w, th_np):
     """The ECU's engine map at crank speed w (numpy's tanh of the zero-speed band passed in as th_np
     where it is not ±1)."""
     band = P[P_BAND]
-    if P[P_MAP_KIND] == MAP_POLYNOMIAL:            # MeanEngine.mean_motoring_torque_Nm on a float
+    if P[P_MAP_KIND] == MAP_POLYNOMIAL:            # the mean-value engine
         x = w / band
         th = th_np if abs(x) < TANH_EXACT else math.tanh(x)
-        return -(P[P_M0] + P[P_M1] * abs(w) + P[P_M2] * w * w) * th
-    # CylinderEngine.mean_motoring_torque_Nm on a float: gas table + friction polynomial
-    a = abs(w)
-    sg = float((w > 0.0) - (w < 0.0))
-    n = int(P[P_NMAP])
-    gas = np.interp(a, P[P_MAP:P_MAP + n], P[P_MAP + n:P_MAP + 2 * n])
+        return _polynomial(w, P[P_M0], P[P_M1], P[P_M2], th)
+    a = abs(w)                                     # the crank-angle engine: gas table + friction
     x = a / band
     th = th_np if abs(x) < TANH_EXACT else math.tanh(x)
-    nk = a * P[P_RPM] / 1000.0
-    fmep = P[P_M0] + P[P_M1] * nk + P[P_M2] * (nk * nk)
-    fr = fmep * P[P_M3] * 1e3 * P[P_M4] / (4.0 * math.pi) * th
-    return sg * gas - fr * sg
+    n = int(P[P_NMAP])
+    fr = _friction(a, P[P_M0], P[P_M1], P[P_M2], P[P_M3], P[P_M4], P[P_RPM], th)
+    return _table(w, P[P_MAP:P_MAP + n], P[P_MAP + n:P_MAP + 2 * n], fr)
 
 
 def far_inside(p_meas, tn1, tn2, wn1, wn2, t1, t2, w1, w2, charge_max, discharge_max, each):
@@ -285,8 +282,10 @@ def initial_state(release_time_s: float, ring_demand_Nm: float) -> np.ndarray:
 
 def _build():
     global _pymax, _pymin, derivative, engine_map, far_inside, _limit_search, _failed, sample
+    global _polynomial, _friction, _table
     import numba as _numba
     _jit = _numba.njit(cache=True)
+    _polynomial, _friction, _table = _jit(_polynomial), _jit(_friction), _jit(_table)
     _pymax, _pymin, derivative, _failed = _jit(_pymax), _jit(_pymin), _jit(derivative), _jit(_failed)
     engine_map, far_inside, _limit_search, sample = _jit(engine_map), _jit(far_inside), _jit(_limit_search), \
         _jit(sample)

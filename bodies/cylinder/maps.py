@@ -5,12 +5,12 @@ model itself by constant-speed runs and memoised per exact parameter set in a mo
 from __future__ import annotations
 
 import copy
-import math
 from collections import OrderedDict
 
 import numpy as np
 
 from bodies import engine_friction as ef
+from bodies import engine_map
 
 
 # (17 entries per parameter set).
@@ -134,10 +134,8 @@ class MotoringMaps:
         """_friction_direct at one |w| >= 0 on Python floats (the same operations in the same order
         as engine_friction.friction_torque_Nm · smooth_sign; tests/unit/test_engine_cylinder.py checks
         that they agree exactly)."""
-        c0, c1, c2, vf, disp = self._friction_scalar_k()
-        n = w_abs * ef.RPM_PER_RAD_S / 1000.0
-        fmep = c0 + c1 * n + c2 * (n * n)
-        return float(fmep * vf * 1e3 * disp / (4.0 * math.pi) * np.tanh(w_abs / self.friction_band_rad_s))
+        return float(engine_map.friction_Nm(w_abs, *self._friction_scalar_k(), ef.RPM_PER_RAD_S,
+                                            np.tanh(w_abs / self.friction_band_rad_s)))
 
     def mean_motoring_torque_Nm(self, omega_rad_s):
         """Cycle-mean motored T_ERT [N·m] at constant speed (friction included; < 0 for w > 0).
@@ -151,10 +149,8 @@ class MotoringMaps:
         if self._motoring_map is None:
             self._build_motoring_map()
         if type(omega_rad_s) is float:      # the ECU's per-sample call: the same arithmetic on a float
-            a = abs(omega_rad_s)
-            sg = (omega_rad_s > 0.0) - (omega_rad_s < 0.0)           # np.sign
             speeds, gas = self._motoring_map
-            return float(sg * np.interp(a, speeds, gas) - self._friction_scalar(a) * sg)
+            return float(engine_map.table_Nm(omega_rad_s, speeds, gas, self._friction_scalar(abs(omega_rad_s))))
         w = np.asarray(omega_rad_s, dtype=float)
         speeds, gas = self._motoring_map
         out = (np.sign(w) * np.interp(np.abs(w), speeds, gas)
