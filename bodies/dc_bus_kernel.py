@@ -9,7 +9,7 @@ point). The same arithmetic, in the same order, as the Python classes, on a para
 once (:func:`pack`) and a state vector (:func:`pull` / :func:`push` copy it from / to the Python
 objects, which stay the reference: ``HEVTWIN_PYTHON_ECU=1`` runs them instead).
 
-Parameter vector (``pack``): motor blocks at ``MG1``/``MG2`` (``PMSM._k_ctx``, 11 values, then
+Parameter vector (``pack``): motor blocks at ``MG1``/``MG2`` (``PMSM._k_ctx``, 12 values, then
 ``PMSM._k_loss``, 16 values), the battery's capacity, cell count, connection resistance, voltage
 bounds, reference currents and table sizes, then its tables (``Battery._k_point``) flattened.
 
@@ -35,7 +35,8 @@ from .jit import pymax as _pymax
 from .jit import pymin as _pymin
 
 # --- parameter vector ---
-MOTOR_SIZE = 27                      # 11 context parameters + 16 loss parameters
+CTX_SIZE, LOSS_SIZE = 12, 16         # a motor block: PMSM._k_ctx, then PMSM._k_loss
+MOTOR_SIZE = CTX_SIZE + LOSS_SIZE
 MG1, MG2 = 0, MOTOR_SIZE
 _B = 2 * MOTOR_SIZE
 P_CAP, P_NCELL, P_RCONN, P_UMAX, P_UMIN, P_ICHG, P_IDIS = range(_B, _B + 7)
@@ -51,12 +52,12 @@ STATE_SIZE = 15
 def motor_ctx(P, o, omega, u):
     """(we, psi2, t_max, id_env, feasible) of PMSM._ctx for the motor block at o."""
     return _pk.ctx(omega, u, P[o], P[o + 1], P[o + 2], P[o + 3], P[o + 4], P[o + 5], P[o + 6], P[o + 7],
-                   P[o + 8], P[o + 9], P[o + 10])
+                   P[o + 8], P[o + 9], P[o + 10], P[o + 11])
 
 
 def motor_power(P, o, T, omega, we, u, psi2, id_env):
     """Electrical power [W] of PMSM._power_ctx at a feasible context."""
-    k = o + 11
+    k = o + CTX_SIZE
     cu, fe, inv = _pk.losses(T, we, u, psi2, id_env, P[k], P[k + 1], P[k + 2], P[k + 3], P[k + 4], P[k + 5],
                              P[k + 6], P[k + 7], P[k + 8], P[k + 9], P[k + 10], P[k + 11], P[k + 12], P[k + 13],
                              P[k + 14], P[k + 15])

@@ -157,10 +157,14 @@ class _Ctx(NamedTuple):
 class PMSM:
     """IPM motor-generator built from a data dict (``datafile.load("mg1")``).
 
-    ``torque_ratio`` scales the maximum current so that the low-speed
-    (current-limited) maximum torque becomes ``torque_ratio ×`` its nominal
-    value; the high-speed envelope then follows from the same physics with the
-    larger/smaller current (it is *not* a plain multiplication of the curve).
+    ``torque_ratio`` r scales the maximum-torque curve. Below 1 it is a torque
+    derate: the same motor and inverter, the whole envelope multiplied by r at every
+    speed (what an ECU's derating factor on the max-torque map does; the
+    currents and losses of a torque are the nominal motor's). Above 1 the motor
+    cannot deliver r times its curve with its own current: the maximum current
+    is scaled so that the low-speed (current-limited) torque is r times its
+    nominal value, and the high-speed envelope follows from the same physics
+    with the larger current.
     """
 
     def __init__(self, data: dict, *, torque_ratio: float = 1.0):
@@ -195,7 +199,8 @@ class PMSM:
         if not math.isfinite(ratio) or ratio <= 0.0:
             raise ValueError(f"torque_ratio must be a finite positive number, got {torque_ratio!r}")
         self.torque_ratio = ratio
-        self.i_max = self._current_for_mtpa_torque(ratio * self._mtpa_torque(i_max_nom), i_max_nom)
+        self.envelope_scale = min(ratio, 1.0)
+        self.i_max = self._current_for_mtpa_torque(max(ratio, 1.0) * self._mtpa_torque(i_max_nom), i_max_nom)
         self._idA, self._iqA = mtpa_current_point(self.i_max, self.lam, self.Ld, self.Lq)
         self.peak_torque_Nm = self._mtpa_torque(self.i_max)
         self._psiA = math.hypot(self.Ld * self._idA + self.lam, self.Lq * self._iqA)
@@ -205,7 +210,7 @@ class PMSM:
         self._mtpa_fit = (c1, (self.peak_torque_Nm / (1.5 * self.p) - c1 * self.i_max) / self.i_max ** 2)
         # parameters of the compiled operating point (bodies.pmsm_kernel), in its argument order
         self._k_ctx = (self.p, self.modulation_max, self.Rs, self.i_max, self.Ld, self.Lq, self.lam,
-                       self._psiA, self._psi_min, self.peak_torque_Nm, self._idA)
+                       self._psiA, self._psi_min, self.peak_torque_Nm, self._idA, self.envelope_scale)
         self._k_cur = (self.p, self.Ld, self.Lq, self.lam, self.i_max, *self._mtpa_fit)
         inv = self.inverter
         self._k_loss = (self.p, self.Ld, self.Lq, self.lam, self.Rs, self.i_max, *self._mtpa_fit, self.k_h,

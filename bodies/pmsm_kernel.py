@@ -19,8 +19,18 @@ _NEWTON_TOL = 1e-12
 _NEWTON_MAX = 60
 
 
-def ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam, psiA, psi_min, peak, idA):
-    """(we, psi2, t_max, id_env, feasible) of PMSM._ctx_uncached (inputs already checked)."""
+def ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam, psiA, psi_min, peak, idA, envelope_scale):
+    """(we, psi2, t_max, id_env, feasible) of PMSM._ctx_uncached (inputs already checked): the
+    physical envelope at i_max (:func:`physical_ctx`) times ``envelope_scale`` (a torque derate,
+    <= 1; the envelope's i_d stays the physical one)."""
+    we, psi2, t_max, id_env, feasible = physical_ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam,
+                                                     psiA, psi_min, peak, idA)
+    return we, psi2, envelope_scale * t_max, id_env, feasible
+
+
+def physical_ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam, psiA, psi_min, peak, idA):
+    """(we, psi2, t_max, id_env, feasible) of the motor at its current limit i_max: MTPA below base
+    speed, then the flux-limited current circle or the MTPV point."""
     we = abs(omega) * p
     u_emf = modulation_max * u_dc / SQRT3 - Rs * i_max
     psim = math.inf if we == 0.0 else max(u_emf, 0.0) / we
@@ -129,10 +139,12 @@ def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_
 
 
 def _build():
-    global ctx, currents, losses
+    global ctx, physical_ctx, currents, losses
     import numba as _numba
     _F = "float64"
-    ctx = _numba.njit(f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))({', '.join([_F] * 13)})", cache=True)(ctx)
+    physical_ctx = _numba.njit(f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))({', '.join([_F] * 13)})",
+                               cache=True)(physical_ctx)
+    ctx = _numba.njit(f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))({', '.join([_F] * 14)})", cache=True)(ctx)
     currents = _numba.njit(f"Tuple(({_F}, {_F}))({', '.join([_F] * 10)})", cache=True)(currents)
     losses = _numba.njit(f"Tuple(({_F}, {_F}, {_F}))({', '.join([_F] * 21)})", cache=True)(losses)
 

@@ -44,6 +44,40 @@ def scurve_alpha(x_s: float, a_1_s: float, b_rad_s2: float, c_s: float) -> float
     return b_rad_s2 / (1.0 + math.exp(z))
 
 
+def scurve_speed(x_s: float, a_1_s: float, b_rad_s2: float, c_s: float) -> float:
+    """The S-curve's target speed increase [rad/s] at time x since cranking began: the integral of
+    :func:`scurve_alpha` from 0, (b/a)·(softplus(a·(x − c)) − softplus(−a·c))."""
+    return b_rad_s2 / a_1_s * (_softplus(a_1_s * (x_s - c_s)) - _softplus(-a_1_s * c_s))
+
+
+def _softplus(z: float) -> float:
+    """ln(1 + e^z) without overflow."""
+    if z > 0.0:
+        return z + math.log1p(math.exp(-z))
+    return math.log1p(math.exp(z))
+
+
+def crank_speed_feedback(alpha_ff: float, target_speed_rad_s: float, speed_rad_s: float, gain_1_s: float,
+                         alpha_mg1_limit: float) -> float:
+    """Demanded crank acceleration [rad/s²] with speed feedback on the S-curve's target: the
+    feed-forward alpha_ff plus gain·(target − measured). Anti-windup: a correction that asks for
+    more never takes the demand past what MG1 can deliver (``alpha_mg1_limit``, the demand at
+    which BC's MG1 torque reaches its envelope), nor below the feed-forward; a crank running
+    ahead of its target is slowed without limit."""
+    fb = gain_1_s * (target_speed_rad_s - speed_rad_s)
+    if fb <= 0.0:
+        return alpha_ff
+    return _pymin(alpha_ff + fb, _pymax(alpha_ff, alpha_mg1_limit))
+
+
+def alpha_at_mg1_torque(t_mg1: float, t_ring_req: float, t_eng: float, alpha_wh: float, lv: Lever) -> float:
+    """The demanded engine acceleration at which :func:`bc_torques` asks MG1 for exactly t_mg1
+    [N·m] (BC's MG1 torque is affine in the demand)."""
+    t0 = bc_torques(t_ring_req, t_eng, 0.0, alpha_wh, lv)[0]
+    slope = -lv.i2 * lv.j_engine_carrier / (lv.i1 - lv.i2) + lv.j_mg1 * (1.0 - lv.i1)
+    return (t_mg1 - t0) / slope
+
+
 def bc_torques(t_ring_req: float, t_eng: float, alpha_e_des: float, alpha_wh: float,
                lv: Lever) -> tuple[float, float]:
     """(T_MG1, T_MG2) [N·m] of the basic control law."""
@@ -84,11 +118,15 @@ def ev_torques(t_ring_req: float, lv: Lever) -> tuple[float, float]:
 
 def _build():
     global _pymax, _pymin, scurve_alpha, bc_torques, estimate_engine_torque, keep_ring_torque, ev_torques
+    global _softplus, scurve_speed, crank_speed_feedback, alpha_at_mg1_torque
     import numba as _numba
     _jit = _numba.njit(cache=True)
     _pymax, _pymin = _jit(_pymax), _jit(_pymin)
     scurve_alpha, bc_torques, estimate_engine_torque = _jit(scurve_alpha), _jit(bc_torques), \
         _jit(estimate_engine_torque)
+    _softplus = _jit(_softplus)
+    scurve_speed, crank_speed_feedback, alpha_at_mg1_torque = _jit(scurve_speed), _jit(crank_speed_feedback), \
+        _jit(alpha_at_mg1_torque)
     keep_ring_torque, ev_torques = _jit(keep_ring_torque), _jit(ev_torques)
 
 

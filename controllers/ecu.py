@@ -50,6 +50,7 @@ class EcuConfig:
     speed_filter_s: float = 0.01     # low-pass of the crank speed the mode sequence decides on
     ring_priority: bool = False      # MG1 at its envelope: MG2 re-split to keep the ring torque
     limit_rule: str = "net"          # which power the battery limits hold: "net" bus or "per_motor"
+    crank_speed_gain_1_s: float = 0.0    # speed feedback on the S-curve's target while cranking (0: none)
 
 
 class ECU:

@@ -48,9 +48,9 @@ MAP_POLYNOMIAL, MAP_TABLE = 0, 1
 _E = _bus.P_CAP
 (P_TS, P_COMP, P_SA, P_SB, P_SC, P_RATE, P_APPLY, P_OPEN, P_IGN, P_ECVT_W,
  P_ECVT_K, P_ECVT_AMAX, P_DEMAND, P_LAG, P_KD, P_KSPEED, P_RING_PRIO, P_PER_MOTOR, P_DEC1, P_DEC2,
- P_I1, P_I2, P_I0, P_JEC, P_J1, P_J2, P_MAP_KIND, P_BAND, P_M0, P_M1, P_M2, P_M3, P_M4, P_RPM,
- P_NMAP) = range(_E, _E + 35)
-P_MAP = _E + 35             # table engines: speeds, then gas torques (P_NMAP each)
+ P_I1, P_I2, P_I0, P_JEC, P_J1, P_J2, P_KW, P_MAP_KIND, P_BAND, P_M0, P_M1, P_M2, P_M3, P_M4, P_RPM,
+ P_NMAP) = range(_E, _E + 36)
+P_MAP = _E + 36             # table engines: speeds, then gas torques (P_NMAP each)
 
 # --- state vector ---
 (S_HAS_DE, S_PREV_DE, S_DE, S_HAS_D1, S_PREV_D1, S_D1, S_HAS_D2, S_PREV_D2, S_D2, S_HAS_DWH, S_PREV_DWH,
@@ -120,8 +120,8 @@ def _limit_search(P, p1, p2, wn1, wn2, u, chg, dis):
     m1[0], m1[1], m1[2], m1[3], m1[4] = wn1, we1, psi1, id1, tm1
     m2 = np.empty(5)
     m2[0], m2[1], m2[2], m2[3], m2[4] = wn2, we2, psi2, id2, tm2
-    k1 = P[_bus.MG1 + 11:_bus.MG1 + 27].copy()
-    k2 = P[_bus.MG2 + 11:_bus.MG2 + 27].copy()
+    k1 = P[_bus.MG1 + _bus.CTX_SIZE:_bus.MG1 + _bus.MOTOR_SIZE].copy()
+    k2 = P[_bus.MG2 + _bus.CTX_SIZE:_bus.MG2 + _bus.MOTOR_SIZE].copy()
     o = _plk.limit(p1, p2, m1, k1, m2, k2, u, chg, dis, P[P_I1], P[P_I2], 1.0, P[P_PER_MOTOR] != 0.0)
     lim, pm1, pm2, env1, env2 = int(o[10]), int(o[11]), int(o[12]), o[13], o[14]
     if lim:                              # the first active constraint: battery, per motor, envelope
@@ -181,14 +181,6 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
         t1, t2 = bc.ev_torques(t_r_req, lv)
         alpha_des, t_eng = 0.0, 0.0
     else:
-        if stage == CRANK:
-            alpha_des = bc.scurve_alpha(t - W[S_START_CRANK], P[P_SA], P[P_SB], P[P_SC])
-        elif stage == ECVT:
-            amax = P[P_ECVT_AMAX]
-            alpha_des = P[P_ECVT_K] * (P[P_ECVT_W] - w_e)
-            alpha_des = _pymax(-amax, _pymin(amax, alpha_des))
-        else:                                        # RELEASE: hold the engine still
-            alpha_des = 0.0
         if P[P_COMP] != 0.0:
             t_eng = bc.estimate_engine_torque(a_1, a_2, e1, e2, lv)
         else:
@@ -196,6 +188,21 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
             if fired:
                 s = math.exp(-(t - W[S_T_FIRE]) / P[P_LAG])
                 t_eng = t_eng * s + P[P_DEMAND] * (1.0 - s)
+        if stage == CRANK:
+            x = t - W[S_START_CRANK]
+            alpha_des = bc.scurve_alpha(x, P[P_SA], P[P_SB], P[P_SC])
+            if P[P_KW] > 0.0:                        # speed feedback on the S-curve's target
+                if not math.isfinite(u) or u <= 0.0:
+                    return _failed(ERR_VOLTAGE)
+                cap = bc.alpha_at_mg1_torque(_bus.motor_ctx(P, _bus.MG1, w1, u)[2], t_r_req, t_eng, a_wh, lv)
+                alpha_des = bc.crank_speed_feedback(alpha_des, bc.scurve_speed(x, P[P_SA], P[P_SB], P[P_SC]),
+                                                    wf, P[P_KW], cap)
+        elif stage == ECVT:
+            amax = P[P_ECVT_AMAX]
+            alpha_des = P[P_ECVT_K] * (P[P_ECVT_W] - w_e)
+            alpha_des = _pymax(-amax, _pymin(amax, alpha_des))
+        else:                                        # RELEASE: hold the engine still
+            alpha_des = 0.0
         t1, t2 = bc.bc_torques(t_r_req, t_eng, alpha_des, a_wh, lv)
         if P[P_RING_PRIO] != 0.0:
             if not math.isfinite(u) or u <= 0.0:
@@ -266,7 +273,7 @@ def pack(cfg, lever, map_params: dict, motor_blocks: np.ndarray, torque_lags_s: 
             cfg.ecvt_speed_gain_1_s, cfg.ecvt_alpha_max_rad_s2, cfg.engine_demand_Nm, cfg.engine_lag_s,
             ts / (cfg.derivative_filter_s + ts), ts / (cfg.speed_filter_s + ts), float(cfg.ring_priority),
             float(cfg.limit_rule == "per_motor"), *(math.exp(-ts / tau) for tau in torque_lags_s),
-            *lever, kind, map_params["band_rad_s"], *coef, rpm, len(table[0])]
+            *lever, cfg.crank_speed_gain_1_s, kind, map_params["band_rad_s"], *coef, rpm, len(table[0])]
     assert len(vals) == P_MAP - _E and len(motor_blocks) == _E
     return np.concatenate([np.asarray(motor_blocks, dtype=float), np.asarray(vals, dtype=float),
                            np.asarray(table[0], dtype=float), np.asarray(table[1], dtype=float)])

@@ -82,6 +82,7 @@ def ecu_config(sc: Scenario, p: parameters.PlantParams, ring_demand_Nm: float, i
         speed_filter_s=sc["control.speed_filter_s"],
         ring_priority=sc["control.ring_priority"],
         limit_rule=sc["battery.limit_rule"],
+        crank_speed_gain_1_s=sc["control.crank_speed_gain_1_s"],
     )
 
 

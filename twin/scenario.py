@@ -57,6 +57,9 @@ SCHEMA: dict[str, Field] = {
     "control.release_time_s": F(0.1, float, 0.0, 10.0, unit="s", doc="start of the B1 release"),
     "control.ecvt_engine_speed_rpm": F(1200.0, float, 0.0, 6000.0, unit="rpm"),
     "control.ecvt_speed_gain_1_s": F(8.0, float, 0.0, 1000.0, unit="1/s"),
+    "control.crank_speed_gain_1_s": F(10.0, float, 0.0, 200.0, unit="1/s",
+                                      doc="speed feedback on the S-curve's target speed while cranking "
+                                          "(anti-windup at MG1's envelope); 0: the S-curve open loop"),
     "control.ecvt_alpha_max_rad_s2": F(400.0, float, 0.0, 1e4, unit="rad/s²", lo_open=True),
     # first-order filter on the ECU's differentiated speeds (they feed the compensation
     # estimate): 0.3 ms, a ~500 Hz filter far above the ~20 Hz driveline content. Calibrated in

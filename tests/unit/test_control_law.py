@@ -78,3 +78,33 @@ def test_ring_priority_keeps_the_ring_torque_and_frees_cranking_torque():
     carrier = lambda a, b: (1 - LV.i1) * a + (1 - LV.i2) * b
     assert carrier(s1, s2) > carrier(96.0, t2)
     assert bc.keep_ring_torque(50.0, 60.0, 96.0, LV) == (50.0, 60.0)   # inside the envelope: unchanged
+
+
+def test_scurve_speed_is_the_integral_of_the_demand():
+    a, b, c = 100.0, 400.0, 0.193
+    x = np.linspace(0.0, 0.6, 60001)
+    alpha = np.array([bc.scurve_alpha(float(v), a, b, c) for v in x])
+    integral = np.concatenate(([0.0], np.cumsum(0.5 * (alpha[1:] + alpha[:-1]) * np.diff(x))))
+    for i in (0, 15000, 19300, 30000, 60000):
+        assert bc.scurve_speed(float(x[i]), a, b, c) == pytest.approx(integral[i], abs=1e-4)
+    assert bc.scurve_speed(0.0, a, b, c) == 0.0
+    assert bc.scurve_speed(10.0, a, b, c) == pytest.approx(b * (10.0 - c), rel=1e-9)   # far past c: b·(x − c)
+
+
+def test_crank_speed_feedback_raises_the_demand_only_up_to_mg1s_envelope():
+    ff = 200.0
+    # lagging by 10 rad/s with gain 10: +100 rad/s², inside the cap
+    assert bc.crank_speed_feedback(ff, 50.0, 40.0, 10.0, 1000.0) == pytest.approx(300.0)
+    # a cap below the corrected demand holds it there (anti-windup) ...
+    assert bc.crank_speed_feedback(ff, 50.0, 0.0, 10.0, 260.0) == 260.0
+    # ... but never below the feed-forward (MG1 already at its envelope: the correction adds nothing)
+    assert bc.crank_speed_feedback(ff, 50.0, 0.0, 10.0, 150.0) == ff
+    # a crank ahead of its target keeps the feed-forward
+    assert bc.crank_speed_feedback(ff, 50.0, 70.0, 10.0, 1000.0) == ff
+    assert bc.crank_speed_feedback(ff, 50.0, 40.0, 0.0, 1000.0) == ff
+
+
+def test_the_demand_at_mg1s_envelope_is_where_bc_asks_for_it():
+    for t_mg1 in (-50.0, 0.0, 96.0):
+        alpha = bc.alpha_at_mg1_torque(t_mg1, -140.0, -30.0, 2.0, LV)
+        assert bc.bc_torques(-140.0, -30.0, alpha, 2.0, LV)[0] == pytest.approx(t_mg1, abs=1e-9)

@@ -69,9 +69,14 @@ def test_torque_ratio_scales_low_speed_envelope(motor, ratio):
     name, m0 = motor
     m = PMSM(datafile.load(name), torque_ratio=ratio)
     assert m.max_torque_Nm(20.0, 300.0) == pytest.approx(ratio * PEAK[name], rel=1e-5)
-    # more current also widens the envelope at high speed (not a plain curve scaling)
-    w = 3.0 * m0.base_speed_rad_s()
-    assert (m.max_torque_Nm(w, 300.0) > m0.max_torque_Nm(w, 300.0)) == (ratio > 1.0)
+    for k in (0.5, 2.0, 3.0, 5.0):
+        w = k * m0.base_speed_rad_s()
+        if ratio < 1.0:         # a derate: the whole curve times the ratio, the same motor's currents
+            assert m.max_torque_Nm(w, 300.0) == pytest.approx(ratio * m0.max_torque_Nm(w, 300.0), rel=1e-12)
+            assert m.currents(0.5 * m.max_torque_Nm(w, 300.0), w, 300.0) == \
+                m0.currents(0.5 * m.max_torque_Nm(w, 300.0), w, 300.0)
+        else:                   # more current: the envelope widens, not a plain curve scaling
+            assert m.max_torque_Nm(w, 300.0) > m0.max_torque_Nm(w, 300.0)
 
 
 def test_constant_power_region_matches_rated_power(motor):

@@ -9,7 +9,7 @@ from twin.scenario import Scenario, validate_key
 
 def test_declared_parameters_are_valid_and_few():
     sp = calibration.spec()
-    assert 1 <= len(sp["parameters"]) <= 10
+    assert 1 <= len(sp["parameters"]) <= 14
     for name, p in sp["parameters"].items():
         assert p["lo"] < p["hi"] and p["why"]
         validate_key(name, 0.5 * (p["lo"] + p["hi"]))           # a real data key
@@ -17,7 +17,7 @@ def test_declared_parameters_are_valid_and_few():
             assert p["lo"] <= p["value"] <= p["hi"]
     assert {"cold", "hot"} <= set(sp["targets"])
     n_numbers = sum(m in t for t in sp["targets"].values() for m in ("j_max", "t_start"))
-    assert n_numbers == 13                                       # the study's published numbers
+    assert n_numbers == 24                                       # the study's published numbers
 
 
 def test_residuals():

@@ -219,8 +219,8 @@ def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start
     params, targets = sp.get("parameters", {}), sp.get("targets", {})
     if not params or not targets:
         raise ScenarioError(f"{path}: no [parameters] or [targets] to calibrate")
-    if len(params) > 10:
-        raise ScenarioError(f"{path}: {len(params)} parameters declared; calibrate at most 10")
+    if len(params) > 14:
+        raise ScenarioError(f"{path}: {len(params)} parameters declared; calibrate at most 14")
     names = list(params)
     from twin.scenario import validate_key
     for n in names:

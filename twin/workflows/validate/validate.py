@@ -9,7 +9,7 @@ pipeline. Checks and their tolerances:
 * energy: input work − dissipation = Δ stored energy of a baseline run (< 1e-4 of the work);
 * battery: chemical energy = mechanical work + motor losses + I²R (< 1e-3);
 * convergence: halving the solver step moves j_max < 2 % and t_start ≤ one ECU sample;
-* calibration: the four published baseline numbers within 10 % (the goal, 5 %, is reported);
+* calibration: the study's 24 published numbers within 10 % (the goal, 5 %, is reported) and its A–I orderings;
 * regression: the baseline and the study set against ``scenarios/reference/regression.csv``
   (j_max within 2 %, t_start within 2 ms, same status).
 """
