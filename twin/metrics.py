@@ -16,6 +16,11 @@ result record.
     t_0      = beginning of cranking (stage 3: B1 fully open)
     t_f      = ignition (engine speed reached the ignition speed, stage 4)
     t_start  = t_f - t_0
+
+Beside the jerk, what the occupant feels (twin/comfort.py, ISO 2631-1): the W_d-weighted
+acceleration's r.m.s. ``a_w_rms``, ``mtvv`` (running r.m.s., 1 s), ``vdv`` (fourth-power dose),
+its ``crest_factor``, and the peak-to-peak of the low-passed acceleration ``a_pp``, over the same
+window.
 """
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ import numpy as np
 from controllers.sequencer import CRANK, ECVT, RELEASE
 
 from .butterworth import butter2, filtfilt
+from .comfort import comfort_metrics
 
 
 def lowpass(x: np.ndarray, dt_s: float, cutoff_Hz: float) -> np.ndarray:
@@ -71,4 +77,5 @@ def start_metrics(t: np.ndarray, a_v: np.ndarray, stage_start_s: dict, cutoff_Hz
         "a_v_initial": float(a_v[0]),
         "a_v_min_window": float(np.min(a_f[w])) if w.any() else math.nan,
     }
+    m.update(comfort_metrics(t, a_v, (lo, hi), a_f))
     return m, j

@@ -13,6 +13,8 @@ import numpy as np  # noqa: E402
 
 from controllers.sequencer import STAGE_NAMES  # noqa: E402
 
+from .comfort import weighted  # noqa: E402
+
 RPM = 60.0 / (2.0 * 3.141592653589793)
 
 #: one colour per machine on every panel and figure (speed, torque, power, envelopes)
@@ -53,7 +55,7 @@ def _legend_right(a) -> None:
 def plot_start(result, path: str | Path | None = None):
     s, m = result.series, result.metrics
     t = s["t_s"]
-    fig, ax = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
     fig.subplots_adjust(left=0.09, right=0.83, top=0.92, bottom=0.06, hspace=0.12)
     for name in ("engine", "mg1", "mg2", "ring"):
         ax[0].plot(t, s[f"w_{name}_rad_s"] * RPM, color=COLOURS[name], label=LABELS[name])
@@ -64,17 +66,23 @@ def plot_start(result, path: str | Path | None = None):
     ax[1].set_ylabel("torque [N·m]")
     ax[2].plot(t, s["a_vehicle_m_s2"], color="k", lw=0.8, label="vehicle")
     ax[2].set_ylabel("vehicle accel. [m/s²]")
-    ax[3].plot(t, s["jerk_m_s3"], color="C3", lw=0.8, label=f"jerk\n({m['jerk_filter_Hz']:.3g} Hz low-pass)")
-    ax[3].set_ylabel("jerk [m/s³]")
-    ax[3].set_xlabel("time [s]")
+    a_w = weighted(s["a_vehicle_m_s2"], float(np.median(np.diff(t))))
+    comfort = (f"\nr.m.s. {m['a_w_rms']:.3f} m/s²\nVDV {m['vdv']:.3f} m/s^1.75"
+               if m.get("a_w_rms") is not None else "")
+    ax[3].plot(t, a_w, color="C0", lw=0.8, label=f"W_d-weighted\n(ISO 2631-1){comfort}")
+    ax[3].set_ylabel("weighted accel. [m/s²]")
+    ax[4].plot(t, s["jerk_m_s3"], color="C3", lw=0.8, label=f"jerk\n({m['jerk_filter_Hz']:.3g} Hz low-pass)")
+    ax[4].set_ylabel("jerk [m/s³]")
+    ax[4].set_xlabel("time [s]")
     lo, hi = m["jerk_window_s"]
-    ax[3].axvspan(lo, hi, color="C3", alpha=0.07, label="j_max window")
+    ax[3].axvspan(lo, hi, color="C0", alpha=0.07, label="window")
+    ax[4].axvspan(lo, hi, color="C3", alpha=0.07, label="j_max window")
     w = (t >= lo) & (t <= hi)
     if w.any() and m.get("j_max") is not None:
         k = np.flatnonzero(w)[np.argmax(np.abs(s["jerk_m_s3"][w]))]
-        ax[3].plot(t[k], s["jerk_m_s3"][k], "o", color="C3", ms=6, mfc="none", mew=1.5,
+        ax[4].plot(t[k], s["jerk_m_s3"][k], "o", color="C3", ms=6, mfc="none", mew=1.5,
                    label=f"j_max {m['j_max']:.1f} m/s³\nat {t[k]:.3f} s")
-        for a in ax[:3]:
+        for a in ax[:4]:
             a.axvline(t[k], color="C3", lw=0.6, alpha=0.5)
     for a in ax:
         a.grid(alpha=0.3)

@@ -66,6 +66,8 @@ class Result:
             f"status        {m['status']}{'  (' + m['message'] + ')' if m.get('message') else ''}",
             f"j_max         {fmt(m['j_max'], '.1f')} m/s³",
             f"t_start       {fmt(m['t_start'], '.3f')} s   (t0 = {fmt(m['t0'], '.3f')} s, tf = {fmt(m['tf'], '.3f')} s)",
+            f"comfort       W_d r.m.s. {fmt(m.get('a_w_rms'), '.3f')} m/s², VDV {fmt(m.get('vdv'), '.3f')} m/s^1.75, "
+            f"MTVV {fmt(m.get('mtvv'), '.3f')} m/s², peak-to-peak {fmt(m.get('a_pp'), '.2f')} m/s² (ISO 2631-1)",
             f"sim / wall    {m['sim_time_s']:.3f} s / {m['wall_s']:.3f} s   (real-time factor {m['real_time_factor']:.1f})",
         ]
         if m.get("tds_twist_peak_deg") is not None:

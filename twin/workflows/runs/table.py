@@ -19,7 +19,7 @@ POINT_KEY = "operating_point.name"
 # --- the results table -------------------------------------------------------
 KEY_COLUMNS = ["run", "study", "factor", "value", "point", "overrides"]
 METRIC_COLUMNS = ["j_max", "t_start", "t0", "tf", "t_release", "j_rms", "a_v_initial", "a_v_min_window",
-                  "jerk_filter_Hz", "sim_time_s"]
+                  "jerk_filter_Hz", "sim_time_s", "a_w_rms", "mtvv", "vdv", "crest_factor", "a_pp"]
 TIMING_COLUMNS = ["wall_s", "sim_wall_s", "real_time_factor"]     # differ between reruns
 RESULT_COLUMNS = ["status", "message", "error", *METRIC_COLUMNS, "metrics_other", "scenario_hash",
                   *TIMING_COLUMNS]
