@@ -43,23 +43,23 @@ import math
 
 import numpy as np
 
-from bodies.cylinder.kinematics import (DEG, FIRING_ORDER, FOUR_PI, N_CYL, PI, cylinder_volume_m3,
-                                        piston_kinematics)
+from bodies.cylinder.kinematics import FOUR_PI, N_CYL, PI, cylinder_volume_m3
 from bodies.cylinder.flow import _flow_constants
-from bodies.cylinder.state import (_ARMED, _DER, _HBB, _HEX, _HIN, _KC_NAMES, _M, _MBB, _MEX, _MIN, _N_KC, _N_ROWS,
-                                   _OUT, _P, _PPEAK, _QC, _QCYC, _QNEW, _QREQ, _QW, _TK, _TPORT, _V, _W)
+from bodies.cylinder.state import (_ARMED, _DER, _KC_NAMES, _M, _N_KC, _N_ROWS, _OUT, _P, _PPEAK, _QNEW, _QREQ, _TK,
+                                   _TPORT, _V)
 from bodies.cylinder.kernel import _COMPILED, _advance, _advance_sub, _run_steps
 from bodies.cylinder.data import EngineData, _number
 from bodies.cylinder.maps import MotoringMaps
+from bodies.cylinder.views import StateViews
 
 from bodies.cylinder.flow import orifice_mass_flow_kg_s  # noqa: F401  (public names, as before the split)
 from bodies.cylinder.heat_release import wiebe_fraction  # noqa: F401
 from bodies.cylinder.kernel import _friction_from_table  # noqa: F401
-from bodies.cylinder.kinematics import RPM, inertia_torque_second_order_Nm  # noqa: F401
+from bodies.cylinder.kinematics import FIRING_ORDER, RPM, inertia_torque_second_order_Nm, piston_kinematics  # noqa
 from bodies.cylinder.maps import _MAP_CACHE, clear_map_cache  # noqa: F401
 
 
-class CylinderEngine(EngineData, MotoringMaps):
+class CylinderEngine(EngineData, MotoringMaps, StateViews):
     """Four single-zone cylinders on one crank; see the module docstring for conventions.
 
     Parameters act only through the physics: ``ivc_deg`` is the zero-lift
@@ -309,38 +309,6 @@ class CylinderEngine(EngineData, MotoringMaps):
             out[3] = self.ert_ratio * (out[0] + out[1]) + out[2]
         return float(out[3])
 
-    # state rows as lists of floats, firing-order index k (read-only views for diagnostics and tests)
-    def _row(self, i: int) -> list:
-        r = self._st[i]
-        return r.tolist() if _COMPILED else list(r)
-
-    @property
-    def _m(self) -> list:
-        return self._row(_M)
-
-    @property
-    def _T(self) -> list:
-        return self._row(_TK)
-
-    @property
-    def _V(self) -> list:
-        return self._row(_V)
-
-    @property
-    def _P(self) -> list:
-        return self._row(_P)
-
-    @property
-    def _last(self) -> tuple:
-        """T_P, T_I, T_F, T_ERT of the last evaluation."""
-        return tuple(self._row(_OUT))
-
-    @_last.setter
-    def _last(self, value) -> None:
-        out = self._st[_OUT]
-        for i in range(4):
-            out[i] = value[i]
-
     def _torque_at(self, s, c, root, P, omega, alpha) -> float:
         """T_ERT from the four pressures at the crank position (s, c) = (sin, cos) of phi_1."""
         lam = self.lambda_s
@@ -430,52 +398,3 @@ class CylinderEngine(EngineData, MotoringMaps):
         if record:
             return mean, {key: np.asarray(v) for key, v in rec.items()}
         return mean
-
-    # -- diagnostics ------------------------------------------------------
-    def _to_cyl_order(self, per_k):
-        out = [None] * N_CYL
-        for k, cyl in enumerate(FIRING_ORDER):
-            out[cyl - 1] = per_k[k]
-        return out
-
-    def diagnostics(self) -> dict:
-        """Present state and last torque split; per-cylinder lists are in cylinder order 1, 2, 3, 4."""
-        phi1 = self.phi0_rad + self._theta
-        phis = [(phi1 - k * PI) % FOUR_PI for k in range(N_CYL)]
-        _, dx, _ = piston_kinematics(np.array(phis), self.r_m, self.lambda_s)
-        row = self._row
-        m, T_gas, P = row(_M), row(_TK), row(_P)
-        TPk = [self.A_p_m2 * (P[k] - self.p_crankcase_Pa) * float(dx[k]) for k in range(N_CYL)]
-        TP, TI, TF, T = self._last
-        cyl = self._to_cyl_order
-        return {
-            "theta_rad": self._theta,
-            "time_s": self._time,
-            "cycle_angle_deg": cyl([p / DEG for p in phis]),
-            "pressure_Pa": cyl(P),
-            "temperature_K": cyl(T_gas),
-            "mass_kg": cyl(m),
-            "volume_m3": cyl(row(_V)),
-            "peak_pressure_Pa": cyl(row(_PPEAK)),
-            "peak_pressure_max_Pa": max(row(_PPEAK)),
-            "T_P_cyl_Nm": cyl(TPk),
-            "T_P_Nm": TP, "T_I_Nm": TI, "T_F_Nm": TF, "T_ERT_Nm": T,
-            "fired": self.fired,
-            "torque_demand_Nm": self.torque_demand_Nm,
-            "n_combustions": self.n_combustions,
-            "heat_per_cycle_J": cyl(row(_QCYC)),
-            "intake_open": cyl([self._intake_open(p) for p in phis]),
-            "work_J": cyl(row(_W)),
-            "wall_heat_J": cyl(row(_QW)),
-            "combustion_heat_J": cyl(row(_QC)),
-            "enthalpy_in_intake_J": cyl(row(_HIN)),
-            "enthalpy_in_exhaust_J": cyl(row(_HEX)),
-            "enthalpy_in_blowby_J": cyl(row(_HBB)),
-            "mass_in_intake_kg": cyl(row(_MIN)),
-            "mass_in_exhaust_kg": cyl(row(_MEX)),
-            "mass_in_blowby_kg": cyl(row(_MBB)),
-            "internal_energy_J": cyl([m[k] * self.cv * T_gas[k] for k in range(N_CYL)]),
-            "geometry": {"bore_m": self.bore_m, "stroke_m": self.stroke_m, "conrod_m": self.l_m,
-                         "lambda": self.lambda_s, "compression_ratio": self.eps,
-                         "swept_volume_m3": self.V_s_m3, "clearance_volume_m3": self.V_c_m3},
-        }
