@@ -7,11 +7,13 @@ and the failed runs.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from twin import outdir
 from twin.workflows.runs.doc import Doc, factor_label
 
+from . import comfort_rank
 from .cells import J_LABEL, T_LABEL, _engine_model, _fmt, _fmt_value, _ignored, _is_number, _num, _slug, _value
 from .figures import POINT_KEY, draw_figures, point_conditions, sweep_figure, variant_figure
 
@@ -79,6 +81,7 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
             table.append([spec.title, f"`{factor}`", span, j_rng, j_d, t_rng, t_d, str(bad) if bad else ""])
         doc.table(["study", "factor", "values", J_LABEL, "Δ j_max", T_LABEL, "Δ t_start", "not ok"], table)
         doc.p("\"not ok\": runs that did not ignite or failed (their t_start is missing from the spread).")
+        _comfort_section(doc, sections)
 
     for spec in study.specs:
         doc.h(2, spec.title)
@@ -107,6 +110,34 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
     outdir.write_text(md, doc.markdown())
     outdir.write_text(out / "report.html", doc.html(study.title))
     return md
+
+
+def _comfort_section(doc: Doc, sections: list) -> None:
+    """Do the ISO 2631-1 indexes rank each factor's levels as j_max does (twin/workflows/study/comfort_rank.py)?"""
+    rows = []
+    for spec, factor, frows in sections:
+        if factor == "variant":
+            continue
+        got = comfort_rank.agreement([_fmt_value(_value(r)) for r in frows],
+                                     [{k: _num(r.get(k, "")) for k in ("j_max", "a_w_rms", "vdv")} for r in frows])
+        if got is None:
+            continue
+        rho = [got[f"rho_{k}"] for k, _ in comfort_rank.INDEXES]
+        same = got["smoothest_j_max"] == got["smoothest_a_w_rms"] == got["smoothest_vdv"]
+        rows.append([f"`{factor}`", str(got["n"]), f"{100 * got['j_max_spread']:.0f} %",
+                     *(f"{x:+.2f}" if math.isfinite(x) else "—" for x in rho),
+                     got["smoothest_j_max"], got["smoothest_a_w_rms"], got["smoothest_vdv"],
+                     "" if same and min(rho) >= 0.7 else "differ"])
+    if not rows:
+        return
+    doc.h(2, "Comfort indexes against j_max")
+    doc.p("Spearman's rank correlation over each factor's values of j_max with the ISO 2631-1 W_d-weighted "
+          "r.m.s. and with the VDV (started runs), and the value each index finds the smoothest. "
+          "\"differ\": a correlation below 0.7 or another smoothest value. Where j_max hardly moves "
+          "(its spread, max − min over min, of a few per cent) the ranks are the noise of the damper's "
+          "stick-slip, not a finding.")
+    doc.table(["factor", "values", "j_max spread", "ρ(j_max, r.m.s.)", "ρ(j_max, VDV)", "smoothest by j_max", "by r.m.s.",
+               "by VDV", ""], rows)
 
 
 def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path, figures: list) -> None:
