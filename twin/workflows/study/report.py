@@ -136,7 +136,7 @@ def _comfort_section(doc: Doc, sections: list) -> None:
           "\"differ\": a correlation below 0.7 or another smoothest value. Where j_max hardly moves "
           "(its spread, max − min over min, of a few per cent) the ranks are the noise of the damper's "
           "stick-slip, not a finding.")
-    doc.table(["factor", "values", "j_max spread", "ρ(j_max, r.m.s.)", "ρ(j_max, VDV)", "smoothest by j_max", "by r.m.s.",
+    doc.table(["factor", "runs", "j_max spread", "ρ(j_max, r.m.s.)", "ρ(j_max, VDV)", "smoothest by j_max", "by r.m.s.",
                "by VDV", ""], rows)
 
 
