@@ -14,10 +14,11 @@ from bodies.layout import INDEX, N_DOF
 from .parameters import PlantParams
 
 
-def matrices(p: PlantParams, carrier_locked: bool, tds_stuck: bool = False
+def matrices(p: PlantParams, carrier_locked: bool, tds_stuck: bool = False, tds_stage: int = 1
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """M, C, K. ``carrier_locked``: B1 sticking (its bristle spring to ground);
-    ``tds_stuck``: the TDS friction washers sticking (their bristle spring adds to k1)."""
+    ``tds_stuck``: the TDS friction washers sticking (their bristle spring adds to the damper's
+    rate); ``tds_stage``: the damper's rate at small twist (1: k1) or in its second stage (2: k2)."""
     M = np.diag(p.inertia)
     K, C = (np.zeros((N_DOF, N_DOF)) for _ in range(2))
     from bodies.gearset import mesh_matrices
@@ -33,7 +34,7 @@ def matrices(p: PlantParams, carrier_locked: bool, tds_stuck: bool = False
 
     for s in p.springs:
         couple(s.i, s.j, s.k, s.c)
-    couple(INDEX["engine"], INDEX["carrier"], p.tds["k1"], p.tds["c"])
+    couple(INDEX["engine"], INDEX["carrier"], p.tds["k1"] if tds_stage == 1 else p.tds["k2"], p.tds["c"])
     if tds_stuck:
         couple(INDEX["engine"], INDEX["carrier"], p.tds["k_stick"], p.tds["c_stick"])
     if carrier_locked:

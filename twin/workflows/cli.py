@@ -18,6 +18,7 @@ from twin.errors import HevtwinError
 from twin.workflows.calibrate import cli as calibrate_cli
 from twin.workflows.optimize import cli as optimize_cli
 from twin.workflows.fmu import cli as fmu_cli
+from twin.workflows.modes import cli as modes_cli
 from twin.workflows.run import cli as run_cli
 from twin.workflows.sensitivity import cli as sensitivity_cli
 from twin.workflows.study import cli as study_cli
@@ -35,6 +36,7 @@ SUBCOMMANDS = (
     sensitivity_cli.add_subcommand,  # hevtwin sensitivity: twin/workflows/sensitivity/
     optimize_cli.add_subcommand,     # hevtwin optimize:  twin/workflows/optimize/
     fmu_cli.add_subcommand,          # hevtwin fmu:       twin/workflows/fmu/
+    modes_cli.add_subcommand,        # hevtwin modes:     twin/workflows/modes/
 )
 
 

@@ -1,0 +1,54 @@
+"""`hevtwin modes`: the modes along the start, their check against Exudyn, the Campbell crossings."""
+import math
+
+import numpy as np
+import pytest
+
+from twin import api, parameters
+from twin.workflows.cli import main
+from twin.workflows.modes import modes as M
+
+SC = api.load_scenario("scenarios/baseline.toml")
+
+
+@pytest.mark.parametrize("locked", [True, False])
+def test_the_numpy_modes_are_exudyns(locked):
+    f_exu = M.exudyn_undamped_Hz(SC, locked)
+    f_np = M.undamped_Hz(parameters.build(SC), carrier_locked=locked, tds_stuck=True)
+    assert len(f_exu) == len(f_np) >= 2
+    np.testing.assert_allclose(f_exu, f_np, rtol=1e-6)
+
+
+def test_modes_of_each_state_are_physical():
+    p = parameters.build(SC)
+    got = {name: M.modes(p, **kw) for name, kw in M.STATES}
+    for ms in got.values():
+        for m in ms:
+            assert 0.0 < m.zeta < 1.0 and sum(m.share.values()) == pytest.approx(1.0)
+    # the damper's second stage is stiffer: the crank's mode on it rises
+    s1, s2 = (got[name][0] for name, _ in M.CRANKING)
+    assert s2.f_Hz > s1.f_Hz and s1.share["engine"] > 0.5 and s2.share["engine"] > 0.5
+    # with no damping the damped frequency is the undamped one
+    und = M.undamped_Hz(p, carrier_locked=False, tds_stuck=False, tds_stage=1)
+    assert s1.f_Hz == pytest.approx(und[0] * math.sqrt(1.0 - s1.zeta ** 2), rel=0.05)
+
+
+def test_crossings_and_passage_on_a_ramp():
+    assert M.crossings([10.0], 400.0) == [(4, 10.0, 150.0), (2, 10.0, 300.0)]
+    assert M.crossings([10.0], 200.0) == [(4, 10.0, 150.0)]
+    t = np.arange(0.0, 1.0, 1e-3)
+    w = 1000.0 * t / M.RPM                          # the crank at 1000 rpm/s
+    first, dwell = M.passage(t, w, 200.0, (0.0, 1.0))
+    assert first == pytest.approx(0.2, abs=1e-3)
+    assert dwell == pytest.approx(0.04, abs=2e-3)    # ±10 % of 200 rpm at 1000 rpm/s
+    assert M.passage(t, w, 5000.0, (0.0, 1.0)) == (None, 0.0)
+
+
+def test_the_command_writes_its_report(tmp_path, capsys):
+    out = tmp_path / "m"
+    assert main(["modes", "scenarios/baseline.toml", "--out", str(out)]) == 0
+    for name in ("modes.md", "modes.html", "modes.csv", "campbell.png"):
+        assert (out / name).is_file()
+    md = (out / "modes.md").read_text()
+    assert "Campbell diagram" in md and "cranking, damper stage 2" in md
+    assert "order 4 crosses" in capsys.readouterr().out

@@ -1,0 +1,56 @@
+"""``hevtwin modes SCENARIO [--set key=value]... [--out DIR]``: the driveline's modes along the start,
+checked against Exudyn, and a Campbell diagram of the scenario's crank."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from twin.workflows.options import add_force_argument, add_scenario_arguments
+
+
+def cmd_modes(args) -> int:
+    from twin import api, outdir
+    from twin.scenario import Scenario, parse_override
+
+    from . import modes as M
+    from . import report
+    overrides = dict(parse_override(s) for s in args.set or [])
+    sc = Scenario.from_file(args.scenario).with_overrides(overrides)
+    out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}_modes"
+    out = outdir.claim(out, force=args.force, names=report.FILES)
+    run = api.run(sc)
+    a = M.analyse(sc, run)
+    p_states = {name: kw for name, kw in M.STATES}
+    check = []
+    for name in (M.STATES[0][0], M.STATES[1][0]):
+        kw = p_states[name]
+        f_exu = M.exudyn_undamped_Hz(sc, kw["carrier_locked"])
+        f_np = M.undamped_Hz(M.parameters.build(sc), **kw)
+        n = min(len(f_exu), len(f_np))
+        rel = float(np.max(np.abs(f_exu[:n] - f_np[:n]) / f_np[:n])) if n else float("nan")
+        check.append([name, ", ".join(f"{f:.2f}" for f in f_exu[:n]), ", ".join(f"{f:.2f}" for f in f_np[:n]),
+                      f"{rel:.1e}"])
+    title = Path(args.scenario).stem
+    if a.get("crossings") is not None:
+        report.campbell(a, out / "campbell.png", title)
+    t, j = run.series["t_s"], run.series["jerk_m_s3"]
+    lo, hi = run.metrics["jerk_window_s"]
+    w = (t >= lo) & (t <= hi)
+    j_at = float(t[w][np.argmax(np.abs(j[w]))]) if w.any() else None
+    md = report.write(out, a, check, title, j_at)
+    for name, _, ms in a["states"]:
+        print(f"{name:40s} " + ", ".join(f"{m.f_Hz:.1f} Hz (ζ {m.zeta:.2f})" for m in ms))
+    for c in a.get("crossings", []):
+        when = "not reached" if c["t_s"] is None else f"at {c['t_s']:.3f} s, {1e3 * c['dwell_s']:.0f} ms within ±10 %"
+        print(f"  order {c['order']} crosses {c['f_Hz']:.1f} Hz ({c['state'].split(', ')[-1]}) at {c['n_rpm']:.0f} rpm: {when}")
+    print(f"report        {md}")
+    return 0
+
+
+def add_subcommand(sub) -> None:
+    m = sub.add_parser("modes", help="driveline modes along the start and a Campbell diagram of the crank")
+    add_scenario_arguments(m)
+    m.add_argument("--out", metavar="DIR", help="report folder (default results/<scenario name>_modes)")
+    add_force_argument(m)
+    m.set_defaults(func=cmd_modes)
