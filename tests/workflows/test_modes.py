@@ -33,6 +33,14 @@ def test_modes_of_each_state_are_physical():
     assert s1.f_Hz == pytest.approx(und[0] * math.sqrt(1.0 - s1.zeta ** 2), rel=0.05)
 
 
+def test_a_free_ring_down_rings_at_the_linear_models_frequency():
+    """The time-domain Exudyn model, damper twisted inside its first stage and let go, rings at the
+    numpy model's damped frequency of the crank-on-damper mode within 2 % (measured: 0.5 %)."""
+    f_td, f_np = M.ring_down_Hz(SC)
+    assert 3.0 < f_np < 15.0
+    assert f_td == pytest.approx(f_np, rel=0.02)
+
+
 def test_crossings_and_passage_on_a_ramp():
     assert M.crossings([10.0], 400.0) == [(4, 10.0, 150.0), (2, 10.0, 300.0)]
     assert M.crossings([10.0], 200.0) == [(4, 10.0, 150.0)]

@@ -158,12 +158,38 @@ def test_smoke_on_the_twin(tmp_path):
     assert "| C |" in report and "| worst |" in report
 
 
+def test_a_comfort_index_as_the_objective(tmp_path):
+    """objective = "vdv": the trials' worst case is the worst VDV of their runs, and the report says so."""
+    spec = write(tmp_path, f"""
+        base = {BASE}
+        points = ["C"]
+        objective = "vdv"
+        t_start_max = 1.0
+        trials = 2
+        batch = 2
+        [fixed]
+        "engine.model" = "mean"
+        "simulation.end_time_s" = 1.0
+        [variables]
+        "control.scurve_b" = [300, 500]
+        """)
+    out = tmp_path / "out"
+    s = run_optimize(spec, out=out, workers=1, progress=io.StringIO())
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    vdv = [float(r["vdv"]) for r in rows if r["study"] == "optimum"]
+    assert vdv and s.best_values[0] == pytest.approx(max(vdv))
+    report = (out / "report.md").read_text()
+    assert "worst-case vdv" in report and "m/s^1.75" in report
+
+
 @pytest.mark.parametrize("top, tables, field", [
     ('mode = "fastest"', "", "mode: expected one of"),
     ('mode = "constrained"', "", "t_start_max: the constrained mode needs"),
     ("t_start_max = -1", "", "t_start_max: expected a positive"),
     ('points = ["A", "Z"]', "", "points:"),
     ("trials = 0", "", "top level.trials"),
+    ('objective = "t_start"', "", "objective: expected one of"),
+    ('objective = "comfort"', "", "objective: expected one of"),
     ("", '[uncertain]\n"engine.ivc_deg" = [50, 60]', "uncertain.engine.ivc_deg: a decision variable"),
     ("", "[compare]\noptimum = {}", "compare.optimum"),
     ("", '[compare]\nBC = { "engine.ivc_deg" = 999 }', "compare.BC"),

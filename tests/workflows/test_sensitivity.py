@@ -157,6 +157,26 @@ def test_a_malformed_factor_names_the_field(tmp_path, edit, field):
         load_spec(spec)
 
 
+def test_the_comfort_indexes_are_outputs_and_a_misspelt_output_is_named(tmp_path):
+    spec = write(tmp_path, f"""
+        base = {BASE}
+        outputs = ["a_w_rms", "vdv", "mtvv"]
+        [factors]
+        "engine.coolant_temp_C" = [25, 85]
+        "engine.ivc_deg" = [50, 150]
+        """)
+    assert load_spec(spec).outputs == ["a_w_rms", "vdv", "mtvv"]
+    bad = write(tmp_path, f"""
+        base = {BASE}
+        outputs = ["j_max", "a_wrms"]
+        [factors]
+        "engine.coolant_temp_C" = [25, 85]
+        "engine.ivc_deg" = [50, 150]
+        """)
+    with pytest.raises(ScenarioError, match="outputs: unknown output 'a_wrms'"):
+        load_spec(bad)
+
+
 def test_a_malformed_spec_is_one_line_exit_2(tmp_path, capsys):
     spec = write(tmp_path, f"""
         base = {BASE}

@@ -31,6 +31,9 @@ def cmd_modes(args) -> int:
         rel = float(np.max(np.abs(f_exu[:n] - f_np[:n]) / f_np[:n])) if n else float("nan")
         check.append([name, ", ".join(f"{f:.2f}" for f in f_exu[:n]), ", ".join(f"{f:.2f}" for f in f_np[:n]),
                       f"{rel:.1e}"])
+    f_td, f_np = M.ring_down_Hz(sc)
+    check.append(["free ring-down of the time-domain model, cranking on the damper's first stage "
+                  "(FFT-free: mean period of the twist)", f"{f_td:.3f}", f"{f_np:.3f}", f"{abs(f_td - f_np) / f_np:.1e}"])
     title = Path(args.scenario).stem
     if a.get("crossings") is not None:
         report.campbell(a, out / "campbell.png", title)
@@ -44,6 +47,7 @@ def cmd_modes(args) -> int:
     for c in a.get("crossings", []):
         when = "not reached" if c["t_s"] is None else f"at {c['t_s']:.3f} s, {1e3 * c['dwell_s']:.0f} ms within ±10 %"
         print(f"  order {c['order']} crosses {c['f_Hz']:.1f} Hz ({c['state'].split(', ')[-1]}) at {c['n_rpm']:.0f} rpm: {when}")
+    print(f"ring-down     {f_td:.3f} Hz against the linear model's {f_np:.3f} Hz ({100 * abs(f_td - f_np) / f_np:.2f} %)")
     print(f"report        {md}")
     return 0
 

@@ -140,3 +140,51 @@ def exudyn_undamped_Hz(sc, carrier_locked: bool) -> np.ndarray:
         plant.release()
     f = np.sort(np.asarray(f))
     return f[(f > 0.05) & (f < F_MAX_HZ)]
+
+
+def ring_down_Hz(sc, twist_deg: float = 2.0, duration_s: float = 4.0, step_s: float = 2e-4) -> tuple[float, float]:
+    """(frequency of a free ring-down of the time-domain Exudyn model, the numpy model's damped
+    frequency) of the crank-on-damper mode in the cranking state on the damper's first stage:
+    B1 open, the washers' friction and the engine's drag removed (the linear model has neither),
+    motors torque-free, everything at rest but the damper twisted by ``twist_deg`` (inside its
+    first stage); the frequency from the mean period between upward zero crossings of the twist."""
+    import exudyn as exu
+
+    from bodies.engine_mean import MeanEngine
+    from bodies.layout import N_DOF
+    from twin.plant import ExudynPlant
+    p = parameters.build(sc.with_overrides({"data.driveline.tds.hysteresis_torque_Nm": 0.0}))
+    engine = MeanEngine(p.engine, coolant_temp_C=sc["engine.coolant_temp_C"],
+                        manifold_pressure_kPa=sc["engine.manifold_pressure_kPa"])
+    engine._coef = (0.0, 0.0, 0.0)                     # no drag: the free mode alone
+    q0 = np.zeros(N_DOF)
+    q0[INDEX["engine"]] = -math.radians(twist_deg)       # twist = theta_C - theta_E
+    plant = ExudynPlant(p, engine, 0.004, 0.004, q0, np.zeros(N_DOF), (0.0, 0.0), 0.0)
+    try:
+        mbs = plant.mbs
+        mbs.Assemble()
+        ss = exu.SimulationSettings()
+        ss.timeIntegration.numberOfSteps = int(round(duration_s / step_s))
+        ss.timeIntegration.endTime = duration_s
+        ss.timeIntegration.generalizedAlpha.spectralRadius = 1.0       # no numerical damping
+        ss.timeIntegration.verboseMode = 0
+        ss.solutionSettings.writeSolutionToFile = False
+        twist = []
+        n_e, n_c = plant.nodes[INDEX["engine"]], plant.nodes[INDEX["carrier"]]
+        pos = exu.OutputVariableType.Coordinates
+
+        def record(mbs_, t):
+            twist.append(mbs_.GetNodeOutput(n_c, pos) - mbs_.GetNodeOutput(n_e, pos))
+            return True
+        mbs.SetPreStepUserFunction(record)
+        exu.SolveDynamic(mbs, ss)
+    finally:
+        plant.release()
+    x = np.asarray(twist) - np.mean(twist)
+    up = np.flatnonzero((x[:-1] < 0.0) & (x[1:] >= 0.0))
+    # the crossing times, interpolated between samples
+    tc = (up + (-x[up] / (x[up + 1] - x[up]))) * step_s
+    f_td = 1.0 / float(np.mean(np.diff(tc)))
+    stage1 = modes(p, carrier_locked=False, tds_stuck=False, tds_stage=1)
+    f_np = min(stage1, key=lambda m: abs(m.f_Hz - f_td)).f_Hz
+    return f_td, f_np

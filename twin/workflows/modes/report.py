@@ -83,7 +83,9 @@ def write(out: Path, a: dict, check: list, title: str, j_max_at: float | None) -
                   [[f"{m.f_Hz:.2f}", f"{m.zeta:.3f}", _shares(m)] for m in ms])
     doc.h(2, "Check against Exudyn")
     doc.p("Undamped frequencies of the assembled Exudyn plant at rest (its own ODE2 eigenvalues) against the "
-          "numpy model, washers stuck:")
+          "numpy model, washers stuck; and a free ring-down of the Exudyn model solved in time (the damper "
+          "twisted 2° and let go, washer friction and engine drag removed) against the numpy model's damped "
+          "frequency of that mode:")
     doc.table(["state", "Exudyn [Hz]", "numpy [Hz]", "largest relative difference"], check)
     if "crossings" in a:
         doc.h(2, "Campbell diagram")

@@ -6,6 +6,8 @@ A spec file (TOML)::
     base = "../baseline.toml"                  # relative to the spec
     points = ["A", "B", "C", "D", "E", "F", "G", "H", "I"]
     mode = "pareto"                            # or "constrained"
+    objective = "j_max"                        # what is minimised (worst case): j_max, or a comfort index
+                                               # (a_w_rms, vdv, mtvv, ...: twin/comfort.py)
     t_start_max = 1.0                          # s: bound on the worst-case t_start: a constraint of the
                                                # search (constrained), or which front point is the optimum (pareto)
     trials = 192                               # trials in the search (all workers together)
@@ -28,7 +30,8 @@ A spec file (TOML)::
 
 A trial is one setting of the variables, run at every point (× every draw) through the study
 executor (study.execute_runs: pool or Dask, streamed results.csv, failed runs recorded);
-the trial's values are the worst j_max and the worst t_start over those runs. A not-started
+the trial's values are the worst objective (j_max unless ``objective`` names another index)
+and the worst t_start over those runs. A not-started
 run counts with t_start = end_time_s − t0 (censored: it breaks any bound below the end
 time). A trial with a failed run is a failed trial (Optuna state FAIL, its error in the
 trial table): the search goes on without it.
@@ -57,7 +60,8 @@ from twin.workflows.runs.table import POINT_KEY, TABLE, read_table
 
 from .trials import BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, STORAGE, TRIALS_TABLE, choose_optimum, result
 
-SPEC_KEYS = ("name", "title", "description", "base", "fixed", "points", "mode", "t_start_max", "trials", "batch",
+SPEC_KEYS = ("name", "title", "description", "base", "fixed", "points", "mode", "objective", "t_start_max", "trials",
+             "batch",
              "sampler", "seed", "variables", "uncertain", "robust", "compare")
 MODES = ("constrained", "pareto")
 SAMPLERS = ("nsga2", "tpe", "random")
@@ -84,6 +88,7 @@ class OptimizeSpec:
     draws: int = 0
     robust_seed: int = 1
     compare: dict[str, dict[str, Any]] = field(default_factory=dict)
+    objective: str = "j_max"
 
     def draw_values(self) -> list[dict[str, Any]]:
         """The uncertain factors' draws (Latin hypercube, fixed seed): offsets or values; [{}] if none."""
@@ -113,6 +118,10 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
     mode = tree.get("mode", "pareto")
     if mode not in MODES:
         fail(path, f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    objective = tree.get("objective", "j_max")
+    from twin.workflows.runs.table import OUTPUTS
+    if objective not in OUTPUTS or objective == "t_start":
+        fail(path, f"objective: expected one of {', '.join(o for o in OUTPUTS if o != 't_start')}, got {objective!r}")
     bound = tree.get("t_start_max")
     if bound is not None and not (isinstance(bound, (int, float)) and not isinstance(bound, bool) and bound > 0):
         fail(path, f"t_start_max: expected a positive number of seconds, got {bound!r}")
@@ -147,7 +156,7 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
     return OptimizeSpec(name, str(tree.get("title", name)), str(tree.get("description", "")), path, base, fixed,
                         points, mode, None if bound is None else float(bound), trials, batch, sampler,
                         positive_int(path, tree, "top level", "seed", 1, 0), variables, uncertain, draws,
-                        robust_seed, {k: dict(v) for k, v in cmp.items()})
+                        robust_seed, {k: dict(v) for k, v in cmp.items()}, objective)
 
 
 # --- evaluating settings ------------------------------------------------------------------
@@ -157,12 +166,13 @@ class Evaluation:
     settings: dict[str, Any]
     runs: list[Run]
     rows: list[dict[str, str]] = field(default_factory=list)
+    objective: str = "j_max"
 
     def per_point(self, end_time_s: float) -> dict[str, tuple[float, float]]:
-        """Point -> (worst j_max, worst t_start) over its draws; nan where a run failed."""
+        """Point -> (worst objective, worst t_start) over its draws; nan where a run failed."""
         out: dict[str, list[tuple[float, float]]] = {}
         for run, row in zip(self.runs, self.rows):
-            out.setdefault(run.point, []).append(run_values(row, end_time_s))
+            out.setdefault(run.point, []).append(run_values(row, end_time_s, self.objective))
         return {p: (max(v[0] for v in vs), max(v[1] for v in vs)) for p, vs in out.items()}
 
     def worst(self, end_time_s: float) -> tuple[float, float]:
@@ -178,10 +188,10 @@ class Evaluation:
         return max(pp, key=lambda p: pp[p][0])
 
 
-def run_values(row: dict[str, str], end_time_s: float) -> tuple[float, float]:
-    """(j_max, t_start) of a results row; t_start censored at end_time_s − t0 when not started."""
+def run_values(row: dict[str, str], end_time_s: float, objective: str = "j_max") -> tuple[float, float]:
+    """(objective, t_start) of a results row; t_start censored at end_time_s − t0 when not started."""
     from twin.workflows.runs.table import output_value
-    return output_value(row, "j_max", end_time_s)[0], output_value(row, "t_start", end_time_s)[0]
+    return output_value(row, objective, end_time_s)[0], output_value(row, "t_start", end_time_s)[0]
 
 
 def settings_runs(spec: OptimizeSpec, label: str, value: Any, settings: dict[str, Any], start: int) -> list[Run]:
@@ -219,7 +229,7 @@ class Evaluator:
         for label, value, settings in items:
             runs = settings_runs(self.spec, label, value, settings, len(self.runs))
             self.runs += runs
-            evals.append(Evaluation(settings, runs))
+            evals.append(Evaluation(settings, runs, objective=self.spec.objective))
         rows, executed, _ = execute_runs(self.runs, self.table, workers=self.workers, scheduler=self.scheduler,
                                          progress=self.progress, evaluator=self.evaluator, done=self.done,
                                          bar=self.bar)
@@ -333,7 +343,7 @@ class OptimizeSummary:
 
     def text(self) -> str:
         best = ("no feasible trial" if self.best is None else
-                f"optimum: worst j_max {self.best_values[0]:.1f} m/s³, worst t_start {self.best_values[1]:.3f} s")
+                f"optimum: worst {self.spec.objective} {self.best_values[0]:.4g}, worst t_start {self.best_values[1]:.3f} s")
         return (f"{self.trials} trials ({self.new_trials} now), {self.executed} runs simulated, "
                 f"{self.wall_s:.1f} s wall; {best}\nfolder  {self.out}\nreport  {self.report}")
 

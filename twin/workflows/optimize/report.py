@@ -26,6 +26,7 @@ def _f(v: float, spec: str) -> str:
 
 
 def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
+    obj, unit, fmt = _objective(spec)
     fig, ax = plt.subplots(figsize=(7.5, 5.2), layout="constrained")
     done = completed(study)
     ok = [trial_values(t) for t in done if feasible(t, spec)]
@@ -45,11 +46,11 @@ def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
         m, c = MARKERS.get(name, ("P", "tab:brown"))
         if math.isfinite(j) and math.isfinite(t):
             ax.scatter([t], [j], marker=m, s=140 if m == "*" else 70, color=c, edgecolor="white", zorder=5,
-                       label=f"{name}: {j:.0f} m/s³, {t:.3f} s")
+                       label=f"{name}: {fmt(j)} {unit}, {t:.3f} s")
     if spec.t_start_max is not None:
         ax.axvline(spec.t_start_max, ls="--", color="0.4", lw=0.9, label=f"bound t_start ≤ {spec.t_start_max:g} s")
     ax.set_xlabel(f"worst-case t_start over {', '.join(spec.points)} [s]")
-    ax.set_ylabel("worst-case j_max [m/s³]")
+    ax.set_ylabel(f"worst-case {obj} [{unit}]")
     robust = f", × {spec.draws} draws of the uncertain factors" if spec.uncertain else ""
     ax.set_title(f"{spec.title}{robust}", fontsize=10)
     ax.legend(fontsize=7.5, loc="best")
@@ -61,7 +62,8 @@ def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
 def write_best(path: Path, spec, best, values: tuple[float, float]) -> None:
     sc = spec.base.with_overrides(dict(best.params))
     head = (f"# Best start settings of `hevtwin optimize {spec.path.name}` (trial {best.number}):\n"
-            f"# worst case over points {', '.join(spec.points)}: j_max {values[0]:.2f} m/s³, "
+            f"# worst case over points {', '.join(spec.points)}: {spec.objective} {values[0]:.4g} "
+            f"{UNITS.get(spec.objective, '')}, "
             f"t_start {values[1]:.4f} s" + (f" (bound {spec.t_start_max:g} s)" if spec.t_start_max else "") + ".\n"
             "# Settings: " + ", ".join(f"{k} = {v!r}" for k, v in best.params.items()) + "\n"
             f"# Runs at point {sc['operating_point.name']}; set operating_point.name for another.\n")
@@ -69,6 +71,7 @@ def write_best(path: Path, spec, best, values: tuple[float, float]) -> None:
 
 
 def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
+    obj, unit, fmt = _objective(spec)
     end = float(spec.base["simulation.end_time_s"])
     write_trials(out / TRIALS_TABLE, study, spec)
     if best is not None:
@@ -78,7 +81,7 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
     pp = {n: refs[n].per_point(end) for n in names}
     with outdir.replacing(out / COMPARE_TABLE) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["point", *(f"{n} {q}" for n in names for q in ("j_max", "t_start"))])
+        w.writerow(["point", *(f"{n} {q}" for n in names for q in (spec.objective, "t_start"))])
         for p in [*spec.points, "worst"]:
             vals = [refs[n].worst(end) if p == "worst" else pp[n][p] for n in names]
             w.writerow([p, *(repr(float(x)) for v in vals for x in v)])
@@ -94,9 +97,9 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
           f"{', '.join(spec.points)}" + (f" × {spec.draws} draws of " + ", ".join(f"`{f.key}` ({f.describe()})"
                                                                                   for f in spec.uncertain)
                                          if spec.uncertain else "")
-          + f"; engine `{spec.base['engine.model']}`. Objective: the worst-case j_max"
+          + f"; engine `{spec.base['engine.model']}`. Objective: the worst-case {obj}"
           + (f" subject to worst-case t_start ≤ {spec.t_start_max:g} s" if spec.t_start_max else "")
-          + ("; the Pareto front of worst-case j_max against worst-case t_start." if spec.mode == "pareto" else "."))
+          + (f"; the Pareto front of worst-case {obj} against worst-case t_start." if spec.mode == "pareto" else "."))
     doc.table(["variable", "range or values", OPTIMUM],
               [[f"`{f.key}`", f.describe(), "—" if best is None else _val(best.params[f.key])]
                for f in spec.variables])
@@ -106,22 +109,22 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
     doc.img(FIG, "Pareto front")
     front = pareto_front(study, spec)
     if front:
-        doc.table(["trial", "worst j_max", "worst t_start", *[f"`{f.key}`" for f in spec.variables]],
-                  [[str(t.number), _f(trial_values(t)[0], ".1f"), _f(trial_values(t)[1], ".3f"),
+        doc.table(["trial", f"worst {obj}", "worst t_start", *[f"`{f.key}`" for f in spec.variables]],
+                  [[str(t.number), fmt(trial_values(t)[0]), _f(trial_values(t)[1], ".3f"),
                     *(_val(t.params[f.key]) for f in spec.variables)] for t in front])
     doc.h(2, "Per point")
     note = " (worst over the draws)" if spec.uncertain else ""
-    doc.p(f"j_max [m/s³] / t_start [s] at each point{note}; the settings: "
+    doc.p(f"{obj} [{unit}] / t_start [s] at each point{note}; the settings: "
           + "; ".join(f"**{n}** " + (", ".join(f"`{k}` = {_val(v)}" for k, v in refs[n].settings.items()) or "the base")
                       for n in names) + ".")
     body = []
     for p in [*spec.points, "worst"]:
         vals = {n: refs[n].worst(end) if p == "worst" else pp[n][p] for n in names}
-        row = [p] + [f"{_f(vals[n][0], '.1f')} / {_f(vals[n][1], '.3f')}" for n in names]
+        row = [p] + [f"{fmt(vals[n][0])} / {_f(vals[n][1], '.3f')}" for n in names]
         if OPTIMUM in vals and "synthesis" in vals:
             row.append(_verdict(vals[OPTIMUM][0], vals["synthesis"][0]))
         body.append(row)
-    head = ["point", *names] + (["optimum vs synthesis (j_max)"] if OPTIMUM in names and "synthesis" in names else [])
+    head = ["point", *names] + ([f"optimum vs synthesis ({obj})"] if OPTIMUM in names and "synthesis" in names else [])
     doc.table(head, body)
     for n in names:
         if n != OPTIMUM and OPTIMUM in refs:
@@ -143,25 +146,35 @@ def comparison_sentence(name: str, ref, opt, spec, end: float) -> str:
     pts = [p for p in spec.points if p in pr and p in po]
     smoother = [p for p in pts if pr[p][0] < po[p][0]]
     (j_ref, t_ref), (j_opt, _) = ref.worst(end), opt.worst(end)
+    obj, unit, fmt = _objective(spec)
     slow = max(pts, key=lambda p: pr[p][1]) if pts else None
     bound = spec.t_start_max
     infeasible = bool(bound) and t_ref > bound
     breaks = (f"its slowest start, {t_ref:.3f} s at {slow}, breaks the t_start bound of {bound:g} s"
               if infeasible else "")
     if not smoother:
-        return (f"**{name}**: the optimum is smoother at every point (worst j_max {j_opt:.1f} against "
-                f"{j_ref:.1f} m/s³)" + (f", and {name} cannot be chosen anyway: {breaks}." if infeasible else "."))
+        return (f"**{name}**: the optimum is smoother at every point (worst {obj} {fmt(j_opt)} against "
+                f"{fmt(j_ref)} {unit})" + (f", and {name} cannot be chosen anyway: {breaks}." if infeasible else "."))
     lead = (f"**{name}** is smoother than the optimum at {len(smoother)} of {len(pts)} points"
             + (f" ({', '.join(smoother)})" if len(smoother) < len(pts) else ""))
     if infeasible:
         return (lead + f", but the search cannot choose it: {breaks}. Within the bound it found nothing "
-                f"smoother in the worst case than {j_opt:.1f} m/s³ ({name}: {j_ref:.1f}).")
+                f"smoother in the worst case than {fmt(j_opt)} {unit} ({name}: {fmt(j_ref)}).")
     if j_ref < j_opt:
         return (lead + f" and keeps the bound (slowest start {t_ref:.3f} s), so the search missed it: worst "
-                f"j_max {j_ref:.1f} against the optimum's {j_opt:.1f} m/s³ (a larger budget or a seeded "
+                f"{obj} {fmt(j_ref)} against the optimum's {fmt(j_opt)} {unit} (a larger budget or a seeded "
                 "search would find it).")
-    return (lead + f"; in the worst case, which the search minimises, the optimum is smoother ({j_opt:.1f} "
-            f"against {j_ref:.1f} m/s³).")
+    return (lead + f"; in the worst case, which the search minimises, the optimum is smoother ({fmt(j_opt)} "
+            f"against {fmt(j_ref)} {unit}).")
+
+
+UNITS = {"j_max": "m/s³", "a_w_rms": "m/s²", "mtvv": "m/s²", "vdv": "m/s^1.75", "a_pp": "m/s²", "j_rms": "m/s³"}
+
+
+def _objective(spec) -> tuple[str, str, callable]:
+    """(name, unit, number format) of the spec's objective."""
+    name = spec.objective
+    return name, UNITS.get(name, ""), (lambda v: _f(v, ".1f")) if name == "j_max" else (lambda v: _f(v, ".4g"))
 
 
 def _val(v) -> str:

@@ -21,6 +21,9 @@ KEY_COLUMNS = ["run", "study", "factor", "value", "point", "overrides"]
 METRIC_COLUMNS = ["j_max", "t_start", "t0", "tf", "t_release", "j_rms", "a_v_initial", "a_v_min_window",
                   "jerk_filter_Hz", "sim_time_s", "a_w_rms", "mtvv", "vdv", "crest_factor", "a_pp"]
 TIMING_COLUMNS = ["wall_s", "sim_wall_s", "real_time_factor"]     # differ between reruns
+#: the numbers a run reports beside its columns (in metrics_other): what an output may also name
+OTHER_METRICS = ["tds_twist_peak_deg", "tds_stop_margin_deg", "ti_torque_ptp_Nm", "engine_accel_at_ignition_rad_s2"]
+OUTPUTS = [m for m in METRIC_COLUMNS if m not in ("jerk_filter_Hz", "sim_time_s")] + OTHER_METRICS
 RESULT_COLUMNS = ["status", "message", "error", *METRIC_COLUMNS, "metrics_other", "scenario_hash",
                   *TIMING_COLUMNS]
 COLUMNS = KEY_COLUMNS + RESULT_COLUMNS

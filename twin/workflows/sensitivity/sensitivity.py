@@ -58,7 +58,7 @@ from twin.errors import HevtwinError
 from twin.workflows.runs.batch import Run, claim_out, execute_runs, folder_locked, make_run
 from twin.workflows.runs.factors import (Factor, base_scenario, fail, option_int, parse_factors, positive_int,
                                          read_spec, section, string_list)
-from twin.workflows.runs.table import POINT_KEY, TABLE, cell, output_value
+from twin.workflows.runs.table import OUTPUTS, POINT_KEY, TABLE, cell, output_value
 
 SPEC_KEYS = ("name", "title", "description", "base", "fixed", "outputs", "methods", "morris", "sobol", "factors")
 METHODS = ("morris", "sobol")
@@ -103,6 +103,9 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, methods
     if len(factors) < 2:
         fail(path, "[factors]: give at least two factors")
     outputs = string_list(path, tree, "outputs", ["j_max", "t_start"])
+    unknown = [o for o in outputs if o not in OUTPUTS]
+    if unknown:
+        fail(path, f"outputs: unknown output '{unknown[0]}' (known: {', '.join(OUTPUTS)})")
     methods = methods or string_list(path, tree, "methods", list(METHODS), METHODS)
     bad = [m for m in methods if m not in METHODS]
     if bad:
