@@ -44,12 +44,12 @@ def test_a_free_ring_down_rings_at_the_linear_models_frequency():
 def test_crossings_and_passage_on_a_ramp():
     assert M.crossings([10.0], 400.0) == [(4, 10.0, 150.0), (2, 10.0, 300.0)]
     assert M.crossings([10.0], 200.0) == [(4, 10.0, 150.0)]
-    t = np.arange(0.0, 1.0, 1e-3)
-    w = 1000.0 * t / M.RPM                          # the crank at 1000 rpm/s
-    first, dwell = M.passage(t, w, 200.0, (0.0, 1.0))
-    assert first == pytest.approx(0.2, abs=1e-3)
-    assert dwell == pytest.approx(0.04, abs=2e-3)    # ±10 % of 200 rpm at 1000 rpm/s
-    assert M.passage(t, w, 5000.0, (0.0, 1.0)) == (None, 0.0)
+    t = np.arange(0.0, 2.0, 1e-3)
+    w = np.maximum(0.0, 1000.0 * (t - 0.5)) / M.RPM  # at rest, then 1000 rpm/s from 0.5 s
+    first, dwell = M.passage(t, w, 400.0, (0.0, 2.0))  # the mean speed: the ramp, away from its kink
+    assert first == pytest.approx(0.9, abs=3e-3)
+    assert dwell == pytest.approx(0.08, abs=3e-3)    # ±10 % of 400 rpm at 1000 rpm/s
+    assert M.passage(t, w, 5000.0, (0.0, 2.0)) == (None, 0.0)
 
 
 def test_the_command_writes_its_report(tmp_path, capsys):

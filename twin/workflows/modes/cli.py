@@ -34,7 +34,7 @@ def cmd_modes(args) -> int:
     f_td, f_np = M.ring_down_Hz(sc)
     check.append(["free ring-down of the time-domain model, cranking on the damper's first stage "
                   "(FFT-free: mean period of the twist)", f"{f_td:.3f}", f"{f_np:.3f}", f"{abs(f_td - f_np) / f_np:.1e}"])
-    title = Path(args.scenario).stem
+    title = Path(args.scenario).stem + "".join(f", {k} = {v}" for k, v in overrides.items())
     if a.get("crossings") is not None:
         report.campbell(a, out / "campbell.png", title)
     t, j = run.series["t_s"], run.series["jerk_m_s3"]

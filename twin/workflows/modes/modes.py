@@ -14,8 +14,9 @@ kHz mesh modes left out) and the mode shapes as each rotor's share of the mode's
 
 Campbell diagram: the cranking modes against the crank speed from rest to the firing speed with
 the four-cylinder engine's excitation orders (2nd: one compression per half revolution, 4th);
-each crossing speed n = 60·f/k, and from a run of the scenario, when its crank passes that speed
-and how long it stays within ±10 % of it (the resonance a slow crank dwells in).
+each crossing speed n = 60·f/k, and from a run of the scenario, when its crank's mean speed (the
+speed low-passed at 2 Hz, below the compression pulses that make the instantaneous speed swing)
+passes that speed and how long it stays within ±10 % of it (the resonance a slow crank dwells in).
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ from twin import linear, parameters
 F_MAX_HZ = 200.0
 ORDERS = (2, 4)
 DWELL_BAND = 0.10
+MEAN_SPEED_HZ = 2.0          # the crank's mean speed: its speed low-passed below the compression pulses
 RPM = 60.0 / (2.0 * math.pi)
 STATES = (
     ("EV drive (B1 locked)", {"carrier_locked": True, "tds_stuck": True}),
@@ -89,9 +91,16 @@ def crossings(mode_Hz: list[float], n_max_rpm: float) -> list[tuple[int, float, 
 
 def passage(t: np.ndarray, w_engine_rad_s: np.ndarray, n_rpm: float, window: tuple[float, float]
             ) -> tuple[float | None, float]:
-    """(first time the crank reaches n, time spent within ±DWELL_BAND of n) over the window [s]."""
+    """(first time the crank's mean speed reaches n, time it spends within ±DWELL_BAND of n) over
+    the window [s]."""
+    from twin.metrics import lowpass
+    t = np.asarray(t, dtype=float)
+    w = np.asarray(w_engine_rad_s, dtype=float)
+    dt = float(np.median(np.diff(t)))
+    if len(w) > 10 and MEAN_SPEED_HZ < 0.5 / dt:
+        w = lowpass(w, dt, MEAN_SPEED_HZ)
     m = (t >= window[0]) & (t <= window[1])
-    tt, n = t[m], np.asarray(w_engine_rad_s)[m] * RPM
+    tt, n = t[m], w[m] * RPM
     if len(tt) < 2:
         return None, 0.0
     reached = np.flatnonzero(n >= n_rpm)
@@ -117,7 +126,9 @@ def analyse(sc, run=None) -> dict:
                 for k, f, n in crossings([x.f_Hz for x in ms], n_fire):
                     first, dwell = passage(t, w, n, (t0, tf))
                     cross.append({"state": name, "order": k, "f_Hz": f, "n_rpm": n, "t_s": first, "dwell_s": dwell})
-        out.update(crossings=cross, n_fire_rpm=n_fire, t=t, w=w, window=(t0, tf))
+        from twin.metrics import lowpass
+        w_mean = lowpass(w, float(np.median(np.diff(t))), MEAN_SPEED_HZ)
+        out.update(crossings=cross, n_fire_rpm=n_fire, t=t, w=w, w_mean=w_mean, window=(t0, tf))
     return out
 
 

@@ -53,7 +53,8 @@ def campbell(a: dict, path: Path, title: str) -> None:
     ax.legend(fontsize=8, loc="upper left")
     t, w = a["t"], a["w"]
     lo, hi = a["window"]
-    ax2.plot(t, w * M.RPM, color="C0", lw=0.9, label="crank speed")
+    ax2.plot(t, w * M.RPM, color="C0", lw=0.7, alpha=0.6, label="crank speed")
+    ax2.plot(t, a["w_mean"] * M.RPM, color="k", lw=1.2, label=f"mean ({M.MEAN_SPEED_HZ:g} Hz low-pass)")
     for c in a["crossings"]:
         ax2.axhline(c["n_rpm"], color=styles[c["state"]][0], lw=0.6, alpha=0.6)
         if c["t_s"] is not None:
@@ -91,8 +92,8 @@ def write(out: Path, a: dict, check: list, title: str, j_max_at: float | None) -
         doc.h(2, "Campbell diagram")
         doc.p(f"The cranking modes against the crank speed, up to the firing speed ({a['n_fire_rpm']:.0f} rpm), "
               f"with the four-cylinder engine's orders {', '.join(map(str, M.ORDERS))}. For each crossing: "
-              f"when this run's crank first reaches it and how long it stays within ±{100 * M.DWELL_BAND:.0f} % "
-              "of it while cranking."
+              f"when this run's crank, at its mean speed (low-passed at {M.MEAN_SPEED_HZ:g} Hz), first reaches it "
+              f"and how long it stays within ±{100 * M.DWELL_BAND:.0f} % of it while cranking."
               + (f" The run's j_max comes at {j_max_at:.3f} s." if j_max_at is not None else ""))
         doc.table(["damper", "order", "mode [Hz]", "crossing [rpm]", "reached at [s]", "dwell [ms]"],
                   [[c["state"].split(", ")[-1], str(c["order"]), f"{c['f_Hz']:.2f}", f"{c['n_rpm']:.0f}",
