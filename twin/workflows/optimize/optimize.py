@@ -340,10 +340,11 @@ class OptimizeSummary:
     best_values: tuple[float, float] | None
     wall_s: float
     report: Path
+    objective: str = "j_max"
 
     def text(self) -> str:
         best = ("no feasible trial" if self.best is None else
-                f"optimum: worst {self.spec.objective} {self.best_values[0]:.4g}, worst t_start {self.best_values[1]:.3f} s")
+                f"optimum: worst {self.objective} {self.best_values[0]:.4g}, worst t_start {self.best_values[1]:.3f} s")
         return (f"{self.trials} trials ({self.new_trials} now), {self.executed} runs simulated, "
                 f"{self.wall_s:.1f} s wall; {best}\nfolder  {self.out}\nreport  {self.report}")
 
@@ -400,4 +401,4 @@ def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, sto
     end = float(spec.base["simulation.end_time_s"])
     return OptimizeSummary(out, len(study.trials), new, ev.executed, None if best is None else dict(best.params),
                            None if best is None else refs[OPTIMUM].worst(end), time.perf_counter() - t_wall,
-                           report)
+                           report, spec.objective)
