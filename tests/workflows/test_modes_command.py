@@ -55,7 +55,7 @@ def test_crossings_and_passage_on_a_ramp():
 def test_the_command_writes_its_report(tmp_path, capsys):
     out = tmp_path / "m"
     assert main(["modes", "scenarios/baseline.toml", "--out", str(out)]) == 0
-    for name in ("modes.md", "modes.html", "modes.csv", "campbell.png"):
+    for name in ("modes.md", "modes.html", "modes.csv", "campbell.png", "mode_shapes.png"):
         assert (out / name).is_file()
     md = (out / "modes.md").read_text()
     assert "Campbell diagram" in md and "cranking, damper stage 2" in md

@@ -17,7 +17,7 @@ def cmd_modes(args) -> int:
     from . import report
     overrides = dict(parse_override(s) for s in args.set or [])
     sc = Scenario.from_file(args.scenario).with_overrides(overrides)
-    out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}_modes"
+    out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem / "modes"
     out = outdir.claim(out, force=args.force, names=report.FILES)
     run = api.run(sc)
     a = M.analyse(sc, run)
@@ -37,6 +37,7 @@ def cmd_modes(args) -> int:
     title = Path(args.scenario).stem + "".join(f", {k} = {v}" for k, v in overrides.items())
     if a.get("crossings") is not None:
         report.campbell(a, out / "campbell.png", title)
+    report.mode_shapes(a, out / "mode_shapes.png", title)
     t, j = run.series["t_s"], run.series["jerk_m_s3"]
     lo, hi = run.metrics["jerk_window_s"]
     w = (t >= lo) & (t <= hi)
@@ -55,6 +56,6 @@ def cmd_modes(args) -> int:
 def add_subcommand(sub) -> None:
     m = sub.add_parser("modes", help="driveline modes along the start and a Campbell diagram of the crank")
     add_scenario_arguments(m)
-    m.add_argument("--out", metavar="DIR", help="report folder (default results/<scenario name>_modes)")
+    m.add_argument("--out", metavar="DIR", help="report folder (default results/<scenario name>/modes)")
     add_force_argument(m)
     m.set_defaults(func=cmd_modes)

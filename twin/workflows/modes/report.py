@@ -12,7 +12,7 @@ from twin.workflows.runs.doc import Doc
 
 from . import modes as M
 
-FILES = ("modes.md", "modes.html", "modes.csv", "campbell.png")
+FILES = ("modes.md", "modes.html", "modes.csv", "campbell.png", "mode_shapes.png")
 ROTORS_SHOWN = 3
 
 
@@ -70,6 +70,31 @@ def campbell(a: dict, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def mode_shapes(a: dict, path: Path, title: str) -> None:
+    """One panel per state: each mode's kinetic-energy share per rotor (the rotors that take part)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    states = a["states"]
+    fig, axes = plt.subplots(len(states), 1, figsize=(10, 2.6 * len(states)), sharex=True)
+    x = np.arange(len(M.DOFS))
+    for ax, (name, _, ms) in zip(np.atleast_1d(axes), states):
+        width = 0.8 / max(1, len(ms))
+        for i, m in enumerate(ms):
+            ax.bar(x + (i - (len(ms) - 1) / 2) * width, [m.share[r] for r in M.DOFS], width,
+                   label=f"{m.f_Hz:.1f} Hz (ζ {m.zeta:.2f})")
+        ax.set_ylabel("energy share")
+        ax.set_ylim(0.0, 1.0)
+        ax.set_title(name, fontsize=9, loc="left")
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xticks(x, M.DOFS, rotation=30)
+    fig.suptitle(f"{title}: mode shapes (each rotor's share of the mode's kinetic energy)", fontsize=10)
+    fig.tight_layout()
+    outdir.savefig(fig, path, dpi=100)
+    plt.close(fig)
+
+
 def write(out: Path, a: dict, check: list, title: str, j_max_at: float | None) -> Path:
     doc = Doc()
     doc.h(1, f"Driveline modes along the start: {title}")
@@ -82,6 +107,7 @@ def write(out: Path, a: dict, check: list, title: str, j_max_at: float | None) -
         doc.h(2, name)
         doc.table(["f [Hz]", "damping ratio", "rotors (kinetic-energy share)"],
                   [[f"{m.f_Hz:.2f}", f"{m.zeta:.3f}", _shares(m)] for m in ms])
+    doc.img("mode_shapes.png", "mode shapes")
     doc.h(2, "Check against Exudyn")
     doc.p("Undamped frequencies of the assembled Exudyn plant at rest (its own ODE2 eigenvalues) against the "
           "numpy model, washers stuck; and a free ring-down of the Exudyn model solved in time (the damper "
