@@ -11,7 +11,7 @@ import pytest
 
 from twin.errors import ScenarioError
 from twin.workflows.cli import main
-from twin.workflows.optimize.optimize import load_spec, run_optimize
+from twin.workflows.optimize.optimize import load_spec, run_optimize, seed_params
 from twin.workflows.runs.standins import BOWL_MIN
 from twin.workflows.runs.table import read_table
 
@@ -156,6 +156,38 @@ def test_smoke_on_the_twin(tmp_path):
         assert (out / f).stat().st_size > 0, f
     report = (out / "report.md").read_text()
     assert "| C |" in report and "| worst |" in report
+
+
+def test_the_known_settings_seed_the_search(tmp_path):
+    """Each [compare] setting inside the variables' ranges is one of the first trials, the base's
+    values filling what it leaves out; one outside a range is left out."""
+    import optuna
+    spec_path = write(tmp_path, f"""
+        base = {BASE}
+        points = ["C"]
+        t_start_max = 1.0
+        trials = 3
+        batch = 3
+        [fixed]
+        "engine.model" = "mean"
+        "simulation.end_time_s" = 1.0
+        [variables]
+        "control.scurve_b" = [300, 500]
+        "control.compensation" = {{ values = [false, true] }}
+        [compare]
+        BC = {{}}
+        comp = {{ "control.compensation" = true, "control.scurve_b" = 350 }}
+        slow = {{ "control.scurve_b" = 50 }}
+        """)
+    spec = load_spec(spec_path)
+    assert seed_params(spec) == {"BC": {"control.scurve_b": 400.0, "control.compensation": False},
+                                 "comp": {"control.scurve_b": 350.0, "control.compensation": True}}
+    out = tmp_path / "out"
+    run_optimize(spec_path, out=out, workers=1, progress=io.StringIO())
+    study = optuna.load_study(study_name="spec", storage=f"sqlite:///{out / 'optuna.db'}")
+    first = [t.params for t in sorted(study.trials, key=lambda t: t.number)[:2]]
+    assert first == list(seed_params(spec).values())
+    assert "seeded with **BC**, **comp**" in (out / "report.md").read_text()
 
 
 def test_a_comfort_index_as_the_objective(tmp_path):

@@ -28,7 +28,9 @@ A spec file (TOML)::
     BC = {}
     "IVCT + ICA" = { "engine.ivc_deg" = 150, "engine.initial_crank_angle_deg" = 160 }
 
-A trial is one setting of the variables, run at every point (× every draw) through the study
+The search starts from the [compare] settings (BC, "IVCT + ICA", the synthesis: each that lies in
+the variables' ranges is enqueued as one of the first trials), so it begins where the known
+settings are. A trial is one setting of the variables, run at every point (× every draw) through the study
 executor (study.execute_runs: pool or Dask, streamed results.csv, failed runs recorded);
 the trial's values are the worst objective (j_max unless ``objective`` names another index)
 and the worst t_start over those runs. A not-started
@@ -291,6 +293,39 @@ def make_study(spec: OptimizeSpec, storage: str, fresh: bool):
                                load_if_exists=True)
 
 
+def seed_params(spec: OptimizeSpec) -> dict[str, dict[str, Any]]:
+    """The [compare] settings as trials of the search: each variable at the setting's value, or the
+    base scenario's where the setting leaves it; a setting with a value outside a variable's range
+    (or values) is left out."""
+    out = {}
+    for name, settings in spec.compare.items():
+        params, ok = {}, True
+        for f in spec.variables:
+            v = settings.get(f.key, spec.base[f.key])
+            if f.discrete:
+                if v is None and "none" in f.values:
+                    v = "none"
+                ok = ok and v in f.values
+            else:
+                ok = ok and isinstance(v, (int, float)) and not isinstance(v, bool) and f.lo <= v <= f.hi
+                v = float(v) if ok else v
+            params[f.key] = v
+        if ok:
+            out[name] = params
+    return out
+
+
+def seed(study, spec: OptimizeSpec) -> list[str]:
+    """Enqueue the known settings (seed_params) as the first trials of a new search; their names."""
+    if study.trials:
+        return list(study.user_attrs.get("seeded", []))
+    seeds = seed_params(spec)
+    for params in seeds.values():
+        study.enqueue_trial(params)
+    study.set_user_attr("seeded", list(seeds))
+    return list(seeds)
+
+
 def _requeue_interrupted(study) -> int:
     """Trials left RUNNING by an interrupted process: marked failed and proposed again."""
     from optuna.trial import TrialState
@@ -377,6 +412,7 @@ def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, sto
         outdir.adopt(out / STORAGE)           # the search's own database (replaced unless --resume)
     storage = storage or f"sqlite:///{(out / STORAGE).resolve()}"
     study = make_study(spec, storage, fresh=not (resume or shared))
+    seed(study, spec)
     if resume:
         n = _requeue_interrupted(study)
         if n:

@@ -100,6 +100,10 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
           + f"; engine `{spec.base['engine.model']}`. Objective: the worst-case {obj}"
           + (f" subject to worst-case t_start ≤ {spec.t_start_max:g} s" if spec.t_start_max else "")
           + (f"; the Pareto front of worst-case {obj} against worst-case t_start." if spec.mode == "pareto" else "."))
+    seeded = study.user_attrs.get("seeded", [])
+    if seeded:
+        doc.p("The search was seeded with " + ", ".join(f"**{n}**" for n in seeded)
+              + " as its first trials (the [compare] settings inside the variables' ranges).")
     doc.table(["variable", "range or values", OPTIMUM],
               [[f"`{f.key}`", f.describe(), "—" if best is None else _val(best.params[f.key])]
                for f in spec.variables])
