@@ -255,3 +255,17 @@ def test_a_folder_in_use_stops_both_commands(tmp_path):
         run_sensitivity(sens, out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
     from twin.outdir import MANIFEST
     assert sorted(p.name for p in out.iterdir() if p.name != MANIFEST) == [".study.lock"]
+
+
+def test_the_goal_against_the_synthesis_counts_points_and_dominance():
+    from types import SimpleNamespace
+
+    from twin.workflows.optimize import report as R
+    spec = SimpleNamespace(objective="j_max", points=["A", "B", "C"], t_start_max=1.05)
+    pp = {"optimum": {"A": (50.0, 1.0), "B": (40.0, 0.6), "C": (45.0, 0.7)},
+          "synthesis": {"A": (30.0, 1.6), "B": (41.0, 0.5), "C": (60.0, 0.8)}}
+    text = R.goal_sentence(spec, pp, {"optimum": (50.0, 1.0), "synthesis": (60.0, 1.6)})
+    assert "no harsher in j_max at 2 of 3 points (not at A)" in text and "dominates it" in text
+    assert "at 1;" in text and "1.600 s, beyond it" in text
+    assert R._verdict((45.0, 0.7), (60.0, 0.8)).endswith("dominates")
+    assert not R._verdict((40.0, 0.6), (41.0, 0.5)).endswith("dominates")     # smoother but slower

@@ -126,10 +126,13 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
         vals = {n: refs[n].worst(end) if p == "worst" else pp[n][p] for n in names}
         row = [p] + [f"{fmt(vals[n][0])} / {_f(vals[n][1], '.3f')}" for n in names]
         if OPTIMUM in vals and "synthesis" in vals:
-            row.append(_verdict(vals[OPTIMUM][0], vals["synthesis"][0]))
+            row.append(_verdict(vals[OPTIMUM], vals["synthesis"]))
         body.append(row)
     head = ["point", *names] + ([f"optimum vs synthesis ({obj})"] if OPTIMUM in names and "synthesis" in names else [])
     doc.table(head, body)
+    goal = goal_sentence(spec, pp, {n: refs[n].worst(end) for n in names})
+    if goal:
+        doc.p(goal)
     for n in names:
         if n != OPTIMUM and OPTIMUM in refs:
             doc.p(comparison_sentence(n, refs[n], refs[OPTIMUM], spec, end))
@@ -187,9 +190,36 @@ def _val(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
-def _verdict(opt: float, ref: float) -> str:
-    if not (math.isfinite(opt) and math.isfinite(ref)):
+def _verdict(opt: tuple[float, float], ref: tuple[float, float]) -> str:
+    """The optimum against a reference at one point: its objective (equal within 1 %), and whether
+    it dominates (no harsher and no slower)."""
+    if not all(math.isfinite(x) for x in (*opt, *ref)):
         return "—"
-    d = (opt - ref) / ref
+    d = (opt[0] - ref[0]) / ref[0]
     word = "equal" if abs(d) < 0.01 else "better" if d < 0 else "worse"
-    return f"{word} ({100 * d:+.0f} %)"
+    return f"{word} ({100 * d:+.0f} %)" + (", dominates" if _dominates(opt, ref) else "")
+
+
+def _dominates(opt: tuple[float, float], ref: tuple[float, float]) -> bool:
+    """No harsher (objective within 1 % or below) and no slower (t_start within 1 ms or below)."""
+    return opt[0] <= 1.01 * ref[0] and opt[1] <= ref[1] + 1e-3
+
+
+def goal_sentence(spec, pp: dict, worst: dict) -> str | None:
+    """Against the synthesis: at how many points the optimum is no harsher, with every start within
+    the bound (the issue's goal: at least 8 of 9)."""
+    if OPTIMUM not in pp or "synthesis" not in pp:
+        return None
+    obj = spec.objective
+    pts = [p for p in spec.points if p in pp[OPTIMUM] and p in pp["synthesis"]]
+    no_harsher = [p for p in pts if pp[OPTIMUM][p][0] <= 1.01 * pp["synthesis"][p][0]]
+    dominated = [p for p in pts if _dominates(pp[OPTIMUM][p], pp["synthesis"][p])]
+    t_opt, t_syn = worst[OPTIMUM][1], worst["synthesis"][1]
+    bound = spec.t_start_max
+    within = bound is None or t_opt <= bound
+    return (f"Against the synthesis: the optimum is no harsher in {obj} at {len(no_harsher)} of {len(pts)} points"
+            + (f" (not at {', '.join(p for p in pts if p not in no_harsher)})" if len(no_harsher) < len(pts) else "")
+            + f" and dominates it (no harsher and no slower) at {len(dominated)}; its slowest start is "
+            f"{t_opt:.3f} s" + (f", {'within' if within else 'beyond'} the bound of {bound:g} s" if bound else "")
+            + f" (the synthesis: {t_syn:.3f} s"
+            + (f", {'within' if bound is None or t_syn <= bound else 'beyond'} it)." if bound else ")."))
