@@ -3,15 +3,16 @@ import math
 
 import pytest
 
+from twin.workflows.runs.stats import spearman
 from twin.workflows.study import comfort_rank as cr
 
 
 def test_spearman_of_monotone_and_reversed_orders():
-    assert cr.spearman([1, 2, 3, 4], [10, 20, 35, 90]) == pytest.approx(1.0)
-    assert cr.spearman([1, 2, 3, 4], [9, 5, 2, 1]) == pytest.approx(-1.0)
-    assert cr.spearman([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(0.8)
-    assert math.isnan(cr.spearman([1, 2, 3], [5, 5, 5]))
-    assert cr.spearman([1, 2, 2, 3], [1, 2, 2, 3]) == pytest.approx(1.0)      # ties
+    assert spearman([1, 2, 3, 4], [10, 20, 35, 90]) == pytest.approx(1.0)
+    assert spearman([1, 2, 3, 4], [9, 5, 2, 1]) == pytest.approx(-1.0)
+    assert spearman([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(0.8)
+    assert math.isnan(spearman([1, 2, 3], [5, 5, 5]))
+    assert spearman([1, 2, 2, 3], [1, 2, 2, 3]) == pytest.approx(1.0)      # ties
 
 
 def test_agreement_names_each_indexs_smoothest_value_and_skips_runs_without_a_value():

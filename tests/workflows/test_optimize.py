@@ -269,3 +269,15 @@ def test_the_goal_against_the_synthesis_counts_points_and_dominance():
     assert "at 1;" in text and "1.600 s, beyond it" in text
     assert R._verdict((45.0, 0.7), (60.0, 0.8)).endswith("dominates")
     assert not R._verdict((40.0, 0.6), (41.0, 0.5)).endswith("dominates")     # smoother but slower
+
+
+def test_the_fidelity_summary_of_two_rankings():
+    import numpy as np
+
+    from twin.workflows.optimize.fidelity import summary
+    cyl = np.array([[10.0, 1.0], [20.0, 2.0], [30.0, 3.0], [40.0, 4.0], [50.0, 5.0], [60.0, 6.0], [70.0, 7.0],
+                    [80.0, 8.0]])
+    same = summary({"mean": cyl * 0.5, "cylinder": cyl})
+    assert same["rho_j_max"] == pytest.approx(1.0) and same["best_quarter_kept"] == 1.0
+    flipped = summary({"mean": cyl[::-1], "cylinder": cyl})
+    assert flipped["rho_j_max"] == pytest.approx(-1.0) and flipped["best_quarter_kept"] == 0.0
