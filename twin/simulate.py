@@ -15,6 +15,7 @@ import exudyn as exu
 from bodies.layout import INDEX
 from controllers.sequencer import EV
 
+from . import checkpoint
 from .assembly import build_components, end_time_on_grid
 from .errors import ScenarioError, SimulationError
 from .plant import ExudynPlant
@@ -93,12 +94,14 @@ class Simulation:
         self.out_dt = sc["output.sample_time_s"]
         self.wall_s = 0.0
         self._steps_done = 0
+        self.inputs: list = []              # (step, input, arguments): what a checkpoint replays
         self.initialized = True
 
     # --- external inputs ------------------------------------------------------------------------
     def set_ring_demand(self, torque_Nm: float) -> None:
         """Drive torque the ring must deliver [N·m] (> 0 drives the car), from the next ECU sample."""
         self.ecu.ring_demand_Nm = float(torque_Nm)
+        self.inputs.append((self._steps_done, "set_ring_demand", (float(torque_Nm),)))
 
     def request_engine_start(self) -> bool:
         """Start the built-in start sequence (B1 release, cranking, ignition) at the next ECU
@@ -107,6 +110,7 @@ class Simulation:
         if ecu.stage != EV:
             return False
         ecu.release_time_s = min(ecu.release_time_s, self.state["next"])
+        self.inputs.append((self._steps_done, "request_engine_start", ()))
         return True
 
     def set_battery_limits(self, charge_kW: float | None = None, discharge_kW: float | None = None) -> None:
@@ -114,12 +118,24 @@ class Simulation:
         battery's SOC/temperature map."""
         self.battery.charge_limit_kW = None if charge_kW is None else float(charge_kW)
         self.battery.discharge_limit_kW = None if discharge_kW is None else float(discharge_kW)
+        self.inputs.append((self._steps_done, "set_battery_limits", (self.battery.charge_limit_kW,
+                                                                     self.battery.discharge_limit_kW)))
 
     def start_solver(self) -> None:
         """Initialise Exudyn's solver now (the first ``advance_to`` does it otherwise), so that
         ``outputs()`` at the start time shows the initial accelerations (an FMU's t = 0 outputs)."""
         if not self.stepper.start():
             raise SimulationError("Exudyn's InitializeSolver failed")
+        self.inputs.append((self._steps_done, "start_solver", ()))
+
+    # --- checkpoints (twin/checkpoint.py) ----------------------------------------------------
+    def checkpoint(self):
+        """Everything that determines the run's future, at the present step (a Checkpoint)."""
+        return checkpoint.take(self)
+
+    def restore(self, cp) -> None:
+        """Put the run back to a checkpoint of the same scenario (taken on this or another run)."""
+        checkpoint.restore(self, cp)
 
     # --- time --------------------------------------------------------------------------------
     @property
