@@ -151,3 +151,58 @@ def test_bad_communication_step_fails_the_step_with_a_message(fmu):
         r = None
     assert r is None or r["time"][-1] < 3.75e-4
     assert "communication step 0.000375 s is not a whole multiple of solver.step_s = 0.0005 s" in messages
+
+
+def _slave(fmu):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    md = read_model_description(fmu)
+    unzip = extract(fmu)
+    s = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName="state")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    return md, s, vr
+
+
+def test_the_fmu_declares_and_honours_its_state(fmu):
+    """Get/set and serialise/deserialise the FMU state; a step-rejection loop (a step taken, rolled
+    back, retaken as two half steps) ends where the straight run does, bit for bit."""
+    md, s, vr = _slave(fmu)
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    out = [vr[n] for n in ("w_engine", "a_vehicle", "T_mg1", "soc", "jerk")]
+    h = 5e-4
+    s.setBoolean([vr["engine_start_request"]], [True])
+    t = 0.0
+    for _ in range(300):                          # into the start: release and cranking
+        s.doStep(t, h)
+        t += h
+    state = s.getFMUstate()
+    blob = s.serializeFMUstate(state)
+    straight = []
+    for _ in range(40):
+        s.doStep(t + len(straight) * h, h)
+        straight.append(s.getReal(out))
+    s.setFMUstate(state)                          # roll back, the same steps again
+    again = []
+    for _ in range(40):
+        s.doStep(t + len(again) * h, h)
+        again.append(s.getReal(out))
+    assert again == straight
+    # step rejection: 2h taken, rolled back, retaken as two steps of h
+    s.setFMUstate(s.deSerializeFMUstate(blob))
+    s.doStep(t, 2 * h)
+    rejected = s.getReal(out)
+    s.setFMUstate(state)
+    s.doStep(t, h)
+    s.doStep(t + h, h)
+    assert s.getReal(out) == straight[1]
+    # the model's outputs after one 2h step are the two-step run's (the jerk output, a difference
+    # over the communication step, is the step's own estimate)
+    assert rejected[:4] == straight[1][:4] and rejected[4] != straight[1][4]
+    s.freeFMUstate(state)
+    s.terminate()
+    s.freeInstance()

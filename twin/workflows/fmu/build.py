@@ -36,7 +36,8 @@ def build_fmu(sc: Scenario, out: str | Path = "hevtwin.fmu") -> Path:
         res = Path(tmp) / SCENARIO_RESOURCE
         res.write_text(sc.to_toml())
         try:
-            built = FmuBuilder.build_FMU(script, dest=Path(tmp) / out.name, project_files=[res])
+            built = FmuBuilder.build_FMU(script, dest=Path(tmp) / out.name, project_files=[res],
+                                         canGetAndSetFMUstate=True, canSerializeFMUstate=True)
             with staged(out) as part:                   # beside its name, then renamed over it
                 shutil.copyfile(built, part)
         finally:          # the builder imports the script from its folder: leave no trace of it

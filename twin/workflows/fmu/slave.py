@@ -294,6 +294,36 @@ class HevTwinSlave(Fmi2Slave):
             self.jerk += (1.0 - math.exp(-dt / self.tau)) * ((a - self._a_prev) / dt - self.jerk)
         self._a_prev = a
 
+    # --- FMU state (fmi2GetFMUstate / SetFMUstate / serialisation): a checkpoint of the run -----
+    def _get_fmu_state(self) -> dict:
+        """The slave's state as JSON-able data: its inputs and filters, and the run's checkpoint
+        (twin/checkpoint.py: the scenario, the inputs at their steps, the step reached)."""
+        sim = self.sim
+        return {"inputs": dict(self.inputs), "applied": dict(self._applied), "jerk": self.jerk,
+                "a_prev": self._a_prev, "failed": self.failed, "params": dict(self.params),
+                "checkpoint": (sim.checkpoint().to_bytes().decode()
+                               if sim is not None and sim.initialized and not sim.finished else None)}
+
+    def _set_fmu_state(self, state: dict) -> None:
+        """Back to a state of _get_fmu_state: the run rebuilt and replayed to its step."""
+        from twin.checkpoint import Checkpoint
+        from twin.simulate import Simulation
+        cp = state.get("checkpoint")
+        if cp is not None:
+            cp = Checkpoint.from_bytes(cp.encode())
+            if self.sim is None or self.sim.sc.hash() != cp.scenario_hash:
+                if self.sim is not None:
+                    self.sim.close()
+                self.sc = Scenario.from_dict(cp.scenario)
+                self.tau = 1.0 / (2.0 * math.pi * self.sc["metrics.jerk_filter_Hz"])
+                self.sim = Simulation(self.sc, auto_start=False)
+            self.sim.restore(cp)
+            self.y = self.sim.outputs()
+            self.stage = int(self.y["stage"])
+        self.inputs, self._applied = dict(state["inputs"]), dict(state["applied"])
+        self.jerk, self._a_prev, self.failed = state["jerk"], state["a_prev"], state["failed"]
+        self.params = dict(state["params"])
+
     def terminate(self):
         if self.sim is not None:
             self.sim.close()
