@@ -8,8 +8,8 @@ checkpoint is the scenario (resolved, with its hash), the run's flags, the input
 solver step each came at, and the step reached. :func:`restore` rebuilds the run and replays it to
 that step, so everything inside it (Exudyn's coordinates and the generalized-alpha solver's
 algorithmic accelerations, which Exudyn does not let a caller set; the ECU, bus, battery, engine
-gas states, filters, the log and the sensors) is back exactly. The cost is the replay: about a
-twelfth of the simulated time on this machine (the run's real-time factor).
+gas states, filters, the log and the sensors) is back exactly. The cost is building the run anew
+and replaying it: 61–85 ms for a crank-angle engine run restored at 0.5 s on this machine.
 """
 from __future__ import annotations
 
