@@ -34,8 +34,8 @@ class Checkpoint:
 
     @property
     def time_s(self) -> float:
-        return self.steps * float(self.scenario["solver"]["step_s"]) if "solver" in self.scenario \
-            and "step_s" in self.scenario["solver"] else float("nan")
+        """The simulated time reached [s]."""
+        return self.steps * float(self.scenario["solver"]["step_s"])
 
     def to_bytes(self) -> bytes:
         """The checkpoint as bytes (JSON), for an FMU's serialised state or a file."""

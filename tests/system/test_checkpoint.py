@@ -49,6 +49,7 @@ def test_restore_on_the_same_run_continues_bit_identically(straight):
     sim.initialize()
     first = _drive(sim, 0.0, 0.35)
     cp = sim.checkpoint()
+    assert cp.time_s == pytest.approx(0.35)
     _drive(sim, 0.35, 0.5)                        # go on, then come back
     sim.restore(cp)
     assert sim.time_s == pytest.approx(0.35)
