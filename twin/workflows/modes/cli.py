@@ -21,19 +21,7 @@ def cmd_modes(args) -> int:
     out = outdir.claim(out, force=args.force, names=report.FILES)
     run = api.run(sc)
     a = M.analyse(sc, run)
-    p_states = {name: kw for name, kw in M.STATES}
-    check = []
-    for name in (M.STATES[0][0], M.STATES[1][0]):
-        kw = p_states[name]
-        f_exu = M.exudyn_undamped_Hz(sc, kw["carrier_locked"])
-        f_np = M.undamped_Hz(M.parameters.build(sc), **kw)
-        n = min(len(f_exu), len(f_np))
-        rel = float(np.max(np.abs(f_exu[:n] - f_np[:n]) / f_np[:n])) if n else float("nan")
-        check.append([name, ", ".join(f"{f:.2f}" for f in f_exu[:n]), ", ".join(f"{f:.2f}" for f in f_np[:n]),
-                      f"{rel:.1e}"])
-    f_td, f_np = M.ring_down_Hz(sc)
-    check.append(["free ring-down of the time-domain model, cranking on the damper's first stage "
-                  "(FFT-free: mean period of the twist)", f"{f_td:.3f}", f"{f_np:.3f}", f"{abs(f_td - f_np) / f_np:.1e}"])
+    check = M.checks(sc)
     title = Path(args.scenario).stem + "".join(f", {k} = {v}" for k, v in overrides.items())
     if a.get("crossings") is not None:
         report.campbell(a, out / "campbell.png", title)
@@ -48,7 +36,7 @@ def cmd_modes(args) -> int:
     for c in a.get("crossings", []):
         when = "not reached" if c["t_s"] is None else f"at {c['t_s']:.3f} s, {1e3 * c['dwell_s']:.0f} ms within ±10 %"
         print(f"  order {c['order']} crosses {c['f_Hz']:.1f} Hz ({c['state'].split(', ')[-1]}) at {c['n_rpm']:.0f} rpm: {when}")
-    print(f"ring-down     {f_td:.3f} Hz against the linear model's {f_np:.3f} Hz ({100 * abs(f_td - f_np) / f_np:.2f} %)")
+    print(f"check         {check[-1][0]}: {check[-1][1]} Hz against the linear model's {check[-1][2]} Hz")
     print(f"report        {md}")
     return 0
 

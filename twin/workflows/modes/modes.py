@@ -199,3 +199,21 @@ def ring_down_Hz(sc, twist_deg: float = 2.0, duration_s: float = 4.0, step_s: fl
     stage1 = modes(p, carrier_locked=False, tds_stuck=False, tds_stage=1)
     f_np = min(stage1, key=lambda m: abs(m.f_Hz - f_td)).f_Hz
     return f_td, f_np
+
+
+def checks(sc) -> list[list[str]]:
+    """The report's checks of the numpy model, as table rows (state, Exudyn, numpy, difference):
+    Exudyn's own eigenfrequencies at rest (B1 locked and released, washers stuck), then the free
+    ring-down of the time-domain model."""
+    p = parameters.build(sc)
+    rows = []
+    for name, kw in STATES[:2]:
+        f_exu, f_np = exudyn_undamped_Hz(sc, kw["carrier_locked"]), undamped_Hz(p, **kw)
+        n = min(len(f_exu), len(f_np))
+        rel = float(np.max(np.abs(f_exu[:n] - f_np[:n]) / f_np[:n])) if n else math.nan
+        rows.append([name, ", ".join(f"{f:.2f}" for f in f_exu[:n]), ", ".join(f"{f:.2f}" for f in f_np[:n]),
+                     f"{rel:.1e}"])
+    f_td, f_lin = ring_down_Hz(sc)
+    rows.append(["free ring-down, cranking on the damper's first stage (mean period between the twist's "
+                 "zero crossings)", f"{f_td:.3f}", f"{f_lin:.3f}", f"{abs(f_td - f_lin) / f_lin:.1e}"])
+    return rows
