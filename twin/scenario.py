@@ -20,7 +20,18 @@ from bodies import datafile
 
 from .errors import ScenarioError
 
-OPTIONAL = object()   # default of a key that may be absent ("none")
+class _Optional:
+    """The default of a key that may be absent ("none"): one object, compared by identity, that
+    stays itself through pickling (a Scenario sent to a worker process keeps its absent keys)."""
+
+    def __reduce__(self):
+        return "OPTIONAL"
+
+    def __repr__(self) -> str:
+        return "OPTIONAL"
+
+
+OPTIONAL = _Optional()
 
 
 @dataclass(frozen=True)

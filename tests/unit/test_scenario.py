@@ -109,3 +109,14 @@ def test_limit_rule_is_a_checked_choice():
     assert sc["battery.limit_rule"] == "net"
     with pytest.raises(ScenarioError, match="battery.limit_rule"):
         Scenario.from_dict({}).with_overrides({"battery.limit_rule": "sum"})
+
+
+def test_a_scenario_survives_pickling_with_its_absent_keys():
+    """A Scenario sent to a worker process (pickled) keeps its absent optional keys absent."""
+    import pickle
+
+    from twin import api
+    sc = api.load_scenario("scenarios/baseline.toml")
+    back = pickle.loads(pickle.dumps(sc))
+    assert back.hash() == sc.hash() and back.explicit() == sc.explicit()
+    assert back["control.torque_rate_limit_Nm_s"] is None
