@@ -206,3 +206,56 @@ def test_the_fmu_declares_and_honours_its_state(fmu):
     s.freeFMUstate(state)
     s.terminate()
     s.freeInstance()
+
+
+@pytest.fixture(scope="module")
+def fmu3(tmp_path_factory):
+    pytest.importorskip("pythonfmu3")
+    path = tmp_path_factory.mktemp("fmu3") / "hevtwin3.fmu"
+    assert main(["fmu", "scenarios/baseline.toml", "--fmi", "3", "--out", str(path),
+                 "--set", 'engine.model="mean"', "--set", "simulation.end_time_s=1.2"]) == 0
+    return str(path)
+
+
+def test_the_fmi3_fmu_validates_and_runs_as_the_fmi2_one(fmu3, at_release, scenario):
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(fmu3) == []
+    md = fmpy.read_model_description(fmu3)
+    assert md.fmiVersion == "3.0" and md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    r3 = simulate(fmu3, scenario["control.release_time_s"])
+    for name, _ in SPEEDS:
+        np.testing.assert_array_equal(r3[name], at_release[name], err_msg=name)      # the same core, bit for bit
+    np.testing.assert_array_equal(r3["stage"], at_release["stage"])
+
+
+def test_the_fmi3_fmu_rolls_back(fmu3):
+    from fmpy import extract
+    from fmpy.fmi3 import FMU3Slave
+    md = fmpy.read_model_description(fmu3)
+    s = FMU3Slave(guid=md.guid, unzipDirectory=extract(fmu3), modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName="state3")
+    s.instantiate()
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    out = [vr[n] for n in ("w_engine", "a_vehicle", "T_mg1", "soc")]
+    h, t = 5e-4, 0.0
+    s.setBoolean([vr["engine_start_request"]], [True])
+    for _ in range(300):
+        s.doStep(t, h)
+        t += h
+    state = s.getFMUState()
+    blob = s.serializeFMUState(state)
+    straight = []
+    for k in range(20):
+        s.doStep(t + k * h, h)
+        straight.append(s.getFloat64(out))
+    s.setFMUState(s.deserializeFMUState(blob))
+    again = []
+    for k in range(20):
+        s.doStep(t + k * h, h)
+        again.append(s.getFloat64(out))
+    assert again == straight
+    s.freeFMUState(state)
+    s.terminate()
+    s.freeInstance()

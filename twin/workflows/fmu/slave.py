@@ -86,7 +86,6 @@ OUTPUTS = {
     "soc": ("%", "battery state of charge", "soc_pct"),
     "u_dc": ("V", "DC bus voltage", "u_dc_V"),
 }
-IN, OUT, DISCRETE = Fmi2Causality.input, Fmi2Causality.output, Fmi2Variability.discrete
 UNIT = {"°C": "degC", "N·m": "N.m", "rad/s²": "rad/s2", "N·m/s": "N.m/s"}
 
 
@@ -108,14 +107,30 @@ class UnitReal(Real):
         return node
 
 
-class HevTwinSlave(Fmi2Slave):
-    """hevtwin as an FMI 2.0 co-simulation slave (subclassed, empty, in the FMU's script)."""
+class Fmi2Types:
+    """The FMI 2.0 variable kinds (pythonfmu) the slave registers its variables with."""
+    IN, OUT, PARAM = Fmi2Causality.input, Fmi2Causality.output, Fmi2Causality.parameter
+    DISCRETE, FIXED = Fmi2Variability.discrete, Fmi2Variability.fixed
+    ERROR = Fmi2Status.error
+    DefaultExperiment = DefaultExperiment
+
+    @staticmethod
+    def real(name, unit="", **kw):
+        return UnitReal(name, unit=unit, **kw)
+
+    boolean, integer, string = staticmethod(Boolean), staticmethod(Integer), staticmethod(String)
+
+
+class HevTwinCore:
+    """hevtwin as a co-simulation slave, whatever the FMI version: the parameters, inputs and
+    outputs (registered with ``self.T``'s variable kinds), the run and its state. Mixed into the
+    FMI 2.0 slave below and the FMI 3.0 one (slave3.py)."""
 
     author = "hevtwin"
     description = DESCRIPTION
+    T = Fmi2Types
 
     def __init__(self, **kwargs):
-        hold_module_dict(vars(sys.modules[type(self).__module__]))     # for the next instance
         super().__init__(**kwargs)
         self.modelName = "HevTwin"
         resources = Path(kwargs.get("resources") or ".")
@@ -127,7 +142,7 @@ class HevTwinSlave(Fmi2Slave):
         self.jerk = 0.0
         self._a_prev: float | None = None
         self.stage = 0
-        self.default_experiment = DefaultExperiment(
+        self.default_experiment = self.T.DefaultExperiment(
             start_time=0.0, stop_time=self.base["simulation.end_time_s"],
             step_size=self.base["output.sample_time_s"])
         self.params = self._start_parameters()
@@ -138,19 +153,21 @@ class HevTwinSlave(Fmi2Slave):
         self.inputs = {"ring_demand": ring0, "engine_start_request": False,
                        "charge_limit": 0.0, "discharge_limit": 0.0}
         self._applied = dict(self.inputs)
-        self._register_input(UnitReal("ring_demand", unit="N.m", start=ring0, causality=IN,
+        T = self.T
+        self._register_input(T.real("ring_demand", unit="N.m", start=ring0, causality=T.IN,
                                       description="ring drive torque demand (> 0 drives), from the next ECU sample"))
-        self._register_input(Boolean("engine_start_request", start=False, causality=IN, variability=DISCRETE,
+        self._register_input(T.boolean("engine_start_request", start=False, causality=T.IN, variability=T.DISCRETE,
                                      description="true: start the engine (the built-in sequence runs from then)"))
         for side in ("charge", "discharge"):
-            self._register_input(UnitReal(f"{side}_limit", unit="kW", start=0.0, causality=IN,
+            self._register_input(T.real(f"{side}_limit", unit="kW", start=0.0, causality=T.IN,
                                           description=f"battery {side} power limit (0: the parameter / battery map)"))
         for name, (unit, doc, key) in OUTPUTS.items():
-            self._register_output(UnitReal(name, unit=unit, description=doc, causality=OUT), key)
-        self._register_output(UnitReal("jerk", unit="m/s3", causality=OUT, description=(
+            self._register_output(T.real(name, unit=unit, description=doc, causality=T.OUT), key)
+        self._register_output(T.real("jerk", unit="m/s3", causality=T.OUT, description=(
             "causal jerk estimate: backward difference of a_vehicle at the communication step, "
             "first-order low-pass at metrics.jerk_filter_Hz")), lambda: self.jerk)
-        self._register_output(Integer("stage", causality=OUT, variability=DISCRETE, description="1 EV, 2 B1 release, 3 cranking, 4 ECVT"),
+        self._register_output(T.integer("stage", causality=T.OUT, variability=T.DISCRETE,
+                                        description="1 EV, 2 B1 release, 3 cranking, 4 ECVT"),
                               lambda: self.stage)
 
     # --- interface set-up ------------------------------------------------------------------------
@@ -173,14 +190,15 @@ class HevTwinSlave(Fmi2Slave):
         doc = f.doc
         if key in ZERO_IS_ABSENT:
             doc = f"{doc} (0: absent)".strip()
-        kw = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+        T = self.T
+        kw = dict(causality=T.PARAM, variability=T.FIXED,
                   description=doc or None, getter=lambda: self.params[key], setter=lambda v: self._set_param(key, v))
         if f.kind is float:
-            var = UnitReal(key, unit=fmi_unit(f.unit), **kw)
+            var = T.real(key, unit=fmi_unit(f.unit), **kw)
         elif f.kind is bool:
-            var = Boolean(key, **kw)
+            var = T.boolean(key, **kw)
         else:
-            var = String(key, **kw)
+            var = T.string(key, **kw)
         self.register_variable(var, nested=False)
 
     def _set_param(self, key: str, value) -> None:
@@ -197,20 +215,6 @@ class HevTwinSlave(Fmi2Slave):
     def _register_output(self, var, key) -> None:
         var.getter = key if callable(key) else (lambda: float(self.y.get(key, 0.0)))
         self.register_variable(var, nested=False)
-
-    def to_xml(self, model_options=None):
-        root = super().to_xml(model_options or {})
-        units = sorted({v.unit for v in self.vars.values() if getattr(v, "unit", "")})
-        node = Element("UnitDefinitions")
-        for u in units:
-            SubElement(node, "Unit", {"name": u})
-        root.insert(list(root).index(root.find("CoSimulation")) + 1, node)
-        outputs = root.find("ModelStructure/Outputs")
-        if outputs is not None:        # outputs are calculated at initialisation (FMI 2.0 §2.2.8)
-            initial = SubElement(root.find("ModelStructure"), "InitialUnknowns")
-            for unknown in outputs:
-                SubElement(initial, "Unknown", {"index": unknown.get("index")})
-        return root
 
     # --- FMI calls -------------------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
@@ -329,5 +333,28 @@ class HevTwinSlave(Fmi2Slave):
             self.sim.close()
 
     def _error(self, message: str) -> None:
-        self.log(message, Fmi2Status.error)
+        self.log(message, self.T.ERROR)
 
+
+class HevTwinSlave(HevTwinCore, Fmi2Slave):
+    """hevtwin as an FMI 2.0 co-simulation slave (subclassed, empty, in the FMU's script)."""
+
+    T = Fmi2Types
+
+    def __init__(self, **kwargs):
+        hold_module_dict(vars(sys.modules[type(self).__module__]))     # for the next instance
+        super().__init__(**kwargs)
+
+    def to_xml(self, model_options=None):
+        root = super().to_xml(model_options or {})
+        units = sorted({v.unit for v in self.vars.values() if getattr(v, "unit", "")})
+        node = Element("UnitDefinitions")
+        for u in units:
+            SubElement(node, "Unit", {"name": u})
+        root.insert(list(root).index(root.find("CoSimulation")) + 1, node)
+        outputs = root.find("ModelStructure/Outputs")
+        if outputs is not None:        # outputs are calculated at initialisation (FMI 2.0 §2.2.8)
+            initial = SubElement(root.find("ModelStructure"), "InitialUnknowns")
+            for unknown in outputs:
+                SubElement(initial, "Unknown", {"index": unknown.get("index")})
+        return root
