@@ -68,6 +68,25 @@ except ImportError:                    # pragma: no cover - the same kernel runs
     _numba = None
 
 
+def _psi(pr, pr_crit, psi_crit, inv_g, k_psi):
+    """The orifice's flow function at pressure ratio pr = p_down/p_up (flow.make_flow_law): choked
+    below the critical ratio, else sqrt(k·x·(x − pr)) with x = pr^(1/γ)."""
+    if pr <= pr_crit:
+        return psi_crit
+    x = pr ** inv_g
+    return math.sqrt(k_psi * x * (x - pr))
+
+
+def _gas_in(m, T, dm, T_in, g):
+    """(mass, temperature) after dm [kg] flows in at T_in (its enthalpy, cp·T_in = g·cv·T_in)."""
+    return m + dm, (m * T + g * dm * T_in) / (m + dm)
+
+
+def _gas_out(m, T, dm, g):
+    """(mass, temperature) after dm [kg] flows out (it takes its enthalpy, cp·T, with it)."""
+    return m - dm, T * (m - g * dm) / (m - dm)
+
+
 def _advance(st, kc, th1, omega, dt, alpha, t, fired):
     """One step of all four cylinders from their state to crank angle th1 at time t; returns T_ERT there.
 
@@ -268,33 +287,21 @@ def _advance(st, kc, th1, omega, dt, alpha, t, fired):
                 P = m * R * T / Vm
                 if P < p_man:                         # inflow from the manifold
                     pr = P / p_man
-                    if pr <= pr_crit:
-                        psi = psi_crit
-                    else:
-                        x = pr ** inv_g
-                        psi = math.sqrt(k_psi * x * (x - pr))
+                    psi = _psi(pr, pr_crit, psi_crit, inv_g, k_psi)
                     dm = a * p_man * psi / sq_man * dt
                     dm_eq = (p_man - P) * Vm / gRT_man
-                    if dm > dm_eq:
-                        dm = dm_eq
-                    T = (m * T + g * dm * T_man) / (m + dm)
-                    m += dm
+                    dm = dm_eq if dm > dm_eq else dm      # at most the pressure-equalising mass
+                    m, T = _gas_in(m, T, dm, T_man, g)
                     MIN[k] += dm
                     HIN[k] += dm * cpT_man
                 elif P > p_man:                       # backflow into the manifold
                     pr = p_man / P
-                    if pr <= pr_crit:
-                        psi = psi_crit
-                    else:
-                        x = pr ** inv_g
-                        psi = math.sqrt(k_psi * x * (x - pr))
+                    psi = _psi(pr, pr_crit, psi_crit, inv_g, k_psi)
                     dm = a * P * psi / math.sqrt(R * T) * dt
                     dm_eq = (P - p_man) * Vm / (gR * T)
-                    if dm > dm_eq:
-                        dm = dm_eq
+                    dm = dm_eq if dm > dm_eq else dm      # at most the pressure-equalising mass
                     HIN[k] -= dm * cp * T
-                    T = T * (m - g * dm) / (m - dm)
-                    m -= dm
+                    m, T = _gas_out(m, T, dm, g)
                     MIN[k] -= dm
             psi_e = (phi - evo) % FOUR_PI
             if psi_e < e_dur:                         # exhaust valve open
@@ -307,35 +314,23 @@ def _advance(st, kc, th1, omega, dt, alpha, t, fired):
                 P = m * R * T / Vm
                 if P < p_exh:                         # backflow of port gas
                     pr = P / p_exh
-                    if pr <= pr_crit:
-                        psi = psi_crit
-                    else:
-                        x = pr ** inv_g
-                        psi = math.sqrt(k_psi * x * (x - pr))
+                    psi = _psi(pr, pr_crit, psi_crit, inv_g, k_psi)
                     dm = a * p_exh * psi / math.sqrt(R * Tp) * dt
                     dm_eq = (p_exh - P) * Vm / (gR * Tp)
-                    if dm > dm_eq:
-                        dm = dm_eq
-                    T = (m * T + g * dm * Tp) / (m + dm)
-                    m += dm
+                    dm = dm_eq if dm > dm_eq else dm      # at most the pressure-equalising mass
+                    m, T = _gas_in(m, T, dm, Tp, g)
                     MEX[k] += dm
                     HEX[k] += dm * cp * Tp
                 elif P > p_exh:                       # outflow, mixes into the port gas
                     pr = p_exh / P
-                    if pr <= pr_crit:
-                        psi = psi_crit
-                    else:
-                        x = pr ** inv_g
-                        psi = math.sqrt(k_psi * x * (x - pr))
+                    psi = _psi(pr, pr_crit, psi_crit, inv_g, k_psi)
                     dm = a * P * psi / math.sqrt(R * T) * dt
                     dm_eq = (P - p_exh) * Vm / (gR * T)
-                    if dm > dm_eq:
-                        dm = dm_eq
+                    dm = dm_eq if dm > dm_eq else dm      # at most the pressure-equalising mass
                     HEX[k] -= dm * cp * T
                     mp = pV_port / Tp
                     Tp = (mp * Tp + dm * T) / (mp + dm)
-                    T = T * (m - g * dm) / (m - dm)
-                    m -= dm
+                    m, T = _gas_out(m, T, dm, g)
                     MEX[k] -= dm
                 TPORT[k] = Tp
                 TPT[k] = t
@@ -343,32 +338,20 @@ def _advance(st, kc, th1, omega, dt, alpha, t, fired):
             P = m * R * T / Vm
             if P > p_cc:
                 pr = p_cc / P
-                if pr <= pr_crit:
-                    psi = psi_crit
-                else:
-                    x = pr ** inv_g
-                    psi = math.sqrt(k_psi * x * (x - pr))
+                psi = _psi(pr, pr_crit, psi_crit, inv_g, k_psi)
                 dm = a_bb * P * psi / math.sqrt(R * T)
                 dm_eq = (P - p_cc) * Vm / (gR * T)
-                if dm > dm_eq:
-                    dm = dm_eq
+                dm = dm_eq if dm > dm_eq else dm      # at most the pressure-equalising mass
                 HBB[k] -= dm * cp * T
-                T = T * (m - g * dm) / (m - dm)
-                m -= dm
+                m, T = _gas_out(m, T, dm, g)
                 MBB[k] -= dm
             elif P < p_cc:
                 pr = P / p_cc
-                if pr <= pr_crit:
-                    psi = psi_crit
-                else:
-                    x = pr ** inv_g
-                    psi = math.sqrt(k_psi * x * (x - pr))
+                psi = _psi(pr, pr_crit, psi_crit, inv_g, k_psi)
                 dm = a_bb * p_cc * psi / sq_bb
                 dm_eq = (p_cc - P) * Vm / gRT_bb
-                if dm > dm_eq:
-                    dm = dm_eq
-                T = (m * T + g * dm * Tw) / (m + dm)
-                m += dm
+                dm = dm_eq if dm > dm_eq else dm      # at most the pressure-equalising mass
+                m, T = _gas_in(m, T, dm, Tw, g)
                 MBB[k] += dm
                 HBB[k] += dm * cp * Tw
         # 5. second half of the volume change
@@ -506,6 +489,9 @@ else:
     from bodies.jit import announce_first_compile
     announce_first_compile(__file__)
     try:
+        _psi = _numba.njit("float64(float64, float64, float64, float64, float64)", cache=True)(_psi)
+        _gas_in = _numba.njit("UniTuple(float64, 2)(float64, float64, float64, float64, float64)", cache=True)(_gas_in)
+        _gas_out = _numba.njit("UniTuple(float64, 2)(float64, float64, float64, float64)", cache=True)(_gas_out)
         _friction_from_table = _numba.njit("float64(float64[::1], float64)", cache=True)(_friction_from_table)
         _friction_slope = _numba.njit("float64(float64[::1], float64)", cache=True)(_friction_slope)
         _advance = _numba.njit("float64(float64[:, ::1], float64[::1], float64, float64, float64, float64, "
@@ -520,6 +506,9 @@ else:
         import warnings
         warnings.warn(f"bodies.cylinder.kernel: numba compilation failed ({exc}); the cylinder step runs "
                       "interpreted")
+        _psi = getattr(_psi, "py_func", _psi)
+        _gas_in = getattr(_gas_in, "py_func", _gas_in)
+        _gas_out = getattr(_gas_out, "py_func", _gas_out)
         _friction_from_table = getattr(_friction_from_table, "py_func", _friction_from_table)
         _friction_slope = getattr(_friction_slope, "py_func", _friction_slope)
         _advance_sub = getattr(_advance_sub, "py_func", _advance_sub)
