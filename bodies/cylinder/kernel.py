@@ -416,45 +416,38 @@ def _advance_sub(st, kc, th0, th1, omega, dt, n, t0, fired):
     return T
 
 
-def _friction_from_table(kc, omega):
-    """T_F from the tabulated magnitude in kc (CylinderEngine.friction_torque_Nm); NaN beyond the table."""
+def _friction_cell(kc, w):
+    """The friction table's cell at |omega| = w: (index j of its lower node, position in the cell
+    (0..1), node spacing [rad/s]); j = -1 beyond the table."""
     fr_fine_max = kc[57]
     fr_fine_dw = kc[58]
     fr_coarse_max = kc[59]
     fr_coarse_dw = kc[60]
     fr_coarse_0 = kc[61]
-    w = abs(omega)
     if w < fr_fine_max:
         u = w / fr_fine_dw
         i = int(u)
-        j = _N_KC + i
-    elif w < fr_coarse_max:
+        return _N_KC + i, u - i, fr_fine_dw
+    if w < fr_coarse_max:
         u = w / fr_coarse_dw
         i = int(u)
-        j = int(fr_coarse_0) + i
-    else:
+        return int(fr_coarse_0) + i, u - i, fr_coarse_dw
+    return -1, 0.0, 0.0
+
+
+def _friction_from_table(kc, omega):
+    """T_F from the tabulated magnitude in kc (CylinderEngine.friction_torque_Nm); NaN beyond the table."""
+    j, frac, _ = _friction_cell(kc, abs(omega))
+    if j < 0:
         return math.nan
-    g = kc[j] + (u - i) * (kc[j + 1] - kc[j])
+    g = kc[j] + frac * (kc[j + 1] - kc[j])
     return -g if omega > 0.0 else g
 
 
 def _friction_slope(kc, omega):
     """dT_F/domega of the tabulated friction (_friction_from_table); 0 beyond the table."""
-    fr_fine_max = kc[57]
-    fr_fine_dw = kc[58]
-    fr_coarse_max = kc[59]
-    fr_coarse_dw = kc[60]
-    fr_coarse_0 = kc[61]
-    w = abs(omega)
-    if w < fr_fine_max:
-        i = int(w / fr_fine_dw)
-        j = _N_KC + i
-        dw = fr_fine_dw
-    elif w < fr_coarse_max:
-        i = int(w / fr_coarse_dw)
-        j = int(fr_coarse_0) + i
-        dw = fr_coarse_dw
-    else:
+    j, _, dw = _friction_cell(kc, abs(omega))
+    if j < 0:
         return 0.0
     return -(kc[j + 1] - kc[j]) / dw
 
@@ -492,6 +485,8 @@ else:
         _psi = _numba.njit("float64(float64, float64, float64, float64, float64)", cache=True)(_psi)
         _gas_in = _numba.njit("UniTuple(float64, 2)(float64, float64, float64, float64, float64)", cache=True)(_gas_in)
         _gas_out = _numba.njit("UniTuple(float64, 2)(float64, float64, float64, float64)", cache=True)(_gas_out)
+        _friction_cell = _numba.njit("Tuple((int64, float64, float64))(float64[::1], float64)",
+                                     cache=True)(_friction_cell)
         _friction_from_table = _numba.njit("float64(float64[::1], float64)", cache=True)(_friction_from_table)
         _friction_slope = _numba.njit("float64(float64[::1], float64)", cache=True)(_friction_slope)
         _advance = _numba.njit("float64(float64[:, ::1], float64[::1], float64, float64, float64, float64, "
@@ -509,6 +504,7 @@ else:
         _psi = getattr(_psi, "py_func", _psi)
         _gas_in = getattr(_gas_in, "py_func", _gas_in)
         _gas_out = getattr(_gas_out, "py_func", _gas_out)
+        _friction_cell = getattr(_friction_cell, "py_func", _friction_cell)
         _friction_from_table = getattr(_friction_from_table, "py_func", _friction_from_table)
         _friction_slope = getattr(_friction_slope, "py_func", _friction_slope)
         _advance_sub = getattr(_advance_sub, "py_func", _advance_sub)
