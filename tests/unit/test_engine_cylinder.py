@@ -533,7 +533,8 @@ def test_kernel_reads_its_constants_by_name():
     """_advance reads kc[i] into locals named as _KC_NAMES[i] (the vector is built by name)."""
     import inspect
     import re
-    fns = [getattr(f, "py_func", f) for f in (ec._advance, ec._friction_from_table)]
+    from bodies.cylinder import kernel
+    fns = [getattr(f, "py_func", f) for f in (kernel._advance, kernel._friction_cell)]
     pairs = re.findall(r"^\s+(\w+) = kc\[(\d+)\]$", "".join(inspect.getsource(f) for f in fns), re.M)
     assert sorted(int(i) for _, i in pairs) == list(range(len(ec._KC_NAMES)))
     assert all(ec._KC_NAMES[int(i)] == name for name, i in pairs)
