@@ -518,7 +518,8 @@ def test_compiled_step_equals_the_interpreted_kernel(monkeypatch):
         return out, [d[k] for k in ("pressure_Pa", "temperature_K", "mass_kg", "work_J", "wall_heat_J",
                                     "enthalpy_in_exhaust_J", "mass_in_blowby_kg", "combustion_heat_J")]
     compiled = run()
-    for name in ("_advance", "_advance_sub", "_run_steps", "_friction_from_table", "_friction_slope"):
+    for name in ("_advance", "_advance_sub", "_run_steps", "_friction_from_table", "_friction_slope",
+                 "_friction_cell", "_psi", "_gas_in", "_gas_out"):
         plain = getattr(kernel, name).py_func       # the plain-Python reference beside the compiled kernel
         monkeypatch.setattr(kernel, name, plain)    # (the kernel's functions call each other here)
         monkeypatch.setattr(ec, name, plain, raising=False)   # (the engine class calls some of them here)
