@@ -61,8 +61,7 @@ class ECU:
                  power_limits_W: Callable[[], tuple[float, float]]):
         """``engine_map``: the engine's ``motoring_map_params()``; mg1, mg2: bodies.pmsm.PMSM;
         ``power_limits_W``: the battery's (charge, discharge) limits [W, magnitudes]."""
-        self.cfg, self.lever = cfg, lever
-        self.mg1, self.mg2 = mg1, mg2
+        self.cfg = cfg
         self.power_limits_W = power_limits_W
         self.P = law.pack(cfg, lever, engine_map, motor_blocks(mg1, mg2), (mg1.torque_lag_s, mg2.torque_lag_s))
         self.S = law.initial_state(cfg.release_time_s, cfg.ring_demand_Nm)

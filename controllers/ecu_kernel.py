@@ -177,6 +177,10 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
     t_r_req = -W[S_RING]
     brake_cmd = P[P_APPLY] if stage == EV else 0.0
     lv = bc.Lever(P[P_I1], P[P_I2], P[P_I0], P[P_JEC], P[P_J1], P[P_J2])
+    if not math.isfinite(u) or u <= 0.0:
+        return _failed(ERR_VOLTAGE)
+    m1 = _bus.motor_ctx(P, _bus.MG1, w1, u)[2]       # the motors' envelopes at this sample
+    m2 = _bus.motor_ctx(P, _bus.MG2, w2, u)[2]
     if stage == EV:
         t1, t2 = bc.ev_torques(t_r_req, lv)
         alpha_des, t_eng = 0.0, 0.0
@@ -192,9 +196,7 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
             x = t - W[S_START_CRANK]
             alpha_des = bc.scurve_alpha(x, P[P_SA], P[P_SB], P[P_SC])
             if P[P_KW] > 0.0:                        # speed feedback on the S-curve's target
-                if not math.isfinite(u) or u <= 0.0:
-                    return _failed(ERR_VOLTAGE)
-                cap = bc.alpha_at_mg1_torque(_bus.motor_ctx(P, _bus.MG1, w1, u)[2], t_r_req, t_eng, a_wh, lv)
+                cap = bc.alpha_at_mg1_torque(m1, t_r_req, t_eng, a_wh, lv)
                 alpha_des = bc.crank_speed_feedback(alpha_des, bc.scurve_speed(x, P[P_SA], P[P_SB], P[P_SC]),
                                                     wf, P[P_KW], cap)
         elif stage == ECVT:
@@ -205,9 +207,7 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
             alpha_des = 0.0
         t1, t2 = bc.bc_torques(t_r_req, t_eng, alpha_des, a_wh, lv)
         if P[P_RING_PRIO] != 0.0:
-            if not math.isfinite(u) or u <= 0.0:
-                return _failed(ERR_VOLTAGE)
-            t1, t2 = bc.keep_ring_torque(t1, t2, _bus.motor_ctx(P, _bus.MG1, w1, u)[2], lv)
+            t1, t2 = bc.keep_ring_torque(t1, t2, m1, lv)
     # the change-rate limit (NaN: none)
     r = P[P_RATE]
     if not math.isnan(r):
@@ -219,10 +219,6 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
     # through the motors' first-order lag. If that predicted point violates a limit, it is limited
     # (controllers.power_limit's rule) and the commands are chosen so the lagged torques arrive
     # exactly there (deadbeat on the known lag).
-    if not math.isfinite(u) or u <= 0.0:
-        return _failed(ERR_VOLTAGE)
-    m1 = _bus.motor_ctx(P, _bus.MG1, w1, u)[2]
-    m2 = _bus.motor_ctx(P, _bus.MG2, w2, u)[2]
     o1 = _pymax(-m1, _pymin(m1, t1))
     o2 = _pymax(-m2, _pymin(m2, t2))
     why = 1 if o1 != t1 else (2 if o2 != t2 else 0)

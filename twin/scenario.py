@@ -21,14 +21,9 @@ from bodies import datafile
 from .errors import ScenarioError
 
 class _Optional:
-    """The default of a key that may be absent ("none"): one object, compared by identity, that
-    stays itself through pickling (a Scenario sent to a worker process keeps its absent keys)."""
-
-    def __reduce__(self):
-        return "OPTIONAL"
-
-    def __repr__(self) -> str:
-        return "OPTIONAL"
+    """The default of a key that may be absent ("none"); compared by identity, and pickled as this
+    module's OPTIONAL, so a Scenario sent to a worker process keeps its absent keys."""
+    __reduce__ = __repr__ = lambda self: "OPTIONAL"
 
 
 OPTIONAL = _Optional()

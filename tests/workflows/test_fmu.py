@@ -154,14 +154,17 @@ def test_bad_communication_step_fails_the_step_with_a_message(fmu):
 
 
 def _slave(fmu):
+    """An instantiated, initialised FMI 2.0 or 3.0 co-simulation instance of the FMU."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
     md = read_model_description(fmu)
-    unzip = extract(fmu)
-    s = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
-                  instanceName="state")
+    fmi3 = md.fmiVersion.startswith("3")
+    s = (FMU3Slave if fmi3 else FMU2Slave)(guid=md.guid, unzipDirectory=extract(fmu),
+                                            modelIdentifier=md.coSimulation.modelIdentifier, instanceName="state")
     s.instantiate()
-    s.setupExperiment(startTime=0.0)
+    if not fmi3:
+        s.setupExperiment(startTime=0.0)
     s.enterInitializationMode()
     s.exitInitializationMode()
     vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -229,15 +232,7 @@ def test_the_fmi3_fmu_validates_and_runs_as_the_fmi2_one(fmu3, at_release, scena
 
 
 def test_the_fmi3_fmu_rolls_back(fmu3):
-    from fmpy import extract
-    from fmpy.fmi3 import FMU3Slave
-    md = fmpy.read_model_description(fmu3)
-    s = FMU3Slave(guid=md.guid, unzipDirectory=extract(fmu3), modelIdentifier=md.coSimulation.modelIdentifier,
-                  instanceName="state3")
-    s.instantiate()
-    s.enterInitializationMode()
-    s.exitInitializationMode()
-    vr = {v.name: v.valueReference for v in md.modelVariables}
+    md, s, vr = _slave(fmu3)
     out = [vr[n] for n in ("w_engine", "a_vehicle", "T_mg1", "soc")]
     h, t = 5e-4, 0.0
     s.setBoolean([vr["engine_start_request"]], [True])

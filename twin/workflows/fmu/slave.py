@@ -128,7 +128,7 @@ class HevTwinCore:
 
     author = "hevtwin"
     description = DESCRIPTION
-    T = Fmi2Types
+    T: type                     # the FMI version's variable kinds (Fmi2Types, slave3.Fmi3Types)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -89,18 +89,22 @@ def crossings(mode_Hz: list[float], n_max_rpm: float) -> list[tuple[int, float, 
     return sorted(out, key=lambda c: c[2])
 
 
-def passage(t: np.ndarray, w_engine_rad_s: np.ndarray, n_rpm: float, window: tuple[float, float]
-            ) -> tuple[float | None, float]:
-    """(first time the crank's mean speed reaches n, time it spends within ±DWELL_BAND of n) over
-    the window [s]."""
+def mean_speed(t: np.ndarray, w_engine_rad_s: np.ndarray) -> np.ndarray:
+    """The crank's mean speed [rad/s]: its speed low-passed at MEAN_SPEED_HZ, below the compression
+    pulses (unchanged where the record is too short or too coarse for that)."""
     from twin.metrics import lowpass
-    t = np.asarray(t, dtype=float)
     w = np.asarray(w_engine_rad_s, dtype=float)
     dt = float(np.median(np.diff(t)))
-    if len(w) > 10 and MEAN_SPEED_HZ < 0.5 / dt:
-        w = lowpass(w, dt, MEAN_SPEED_HZ)
+    return lowpass(w, dt, MEAN_SPEED_HZ) if len(w) > 10 and MEAN_SPEED_HZ < 0.5 / dt else w
+
+
+def passage(t: np.ndarray, w_mean_rad_s: np.ndarray, n_rpm: float, window: tuple[float, float]
+            ) -> tuple[float | None, float]:
+    """(first time the crank's mean speed (mean_speed) reaches n, time it spends within
+    ±DWELL_BAND of n) over the window [s]."""
+    t = np.asarray(t, dtype=float)
     m = (t >= window[0]) & (t <= window[1])
-    tt, n = t[m], w[m] * RPM
+    tt, n = t[m], np.asarray(w_mean_rad_s, dtype=float)[m] * RPM
     if len(tt) < 2:
         return None, 0.0
     reached = np.flatnonzero(n >= n_rpm)
@@ -120,14 +124,14 @@ def analyse(sc, run=None) -> dict:
         t0 = m["t0"] if m["t0"] is not None else t[0]
         tf = m["tf"] if m["tf"] is not None else t[-1]
         n_fire = float(np.max(w[(t >= t0) & (t <= tf)]) * RPM) if m["tf"] is None else float(w[t <= tf][-1] * RPM)
+        w_mean = mean_speed(t, w)
+        cranking = {name for name, _ in CRANKING}
         cross = []
-        for name, kw, ms in states:
-            if kw in [c[1] for c in CRANKING]:
+        for name, _, ms in states:
+            if name in cranking:
                 for k, f, n in crossings([x.f_Hz for x in ms], n_fire):
-                    first, dwell = passage(t, w, n, (t0, tf))
+                    first, dwell = passage(t, w_mean, n, (t0, tf))
                     cross.append({"state": name, "order": k, "f_Hz": f, "n_rpm": n, "t_s": first, "dwell_s": dwell})
-        from twin.metrics import lowpass
-        w_mean = lowpass(w, float(np.median(np.diff(t))), MEAN_SPEED_HZ)
         out.update(crossings=cross, n_fire_rpm=n_fire, t=t, w=w, w_mean=w_mean, window=(t0, tf))
     return out
 
