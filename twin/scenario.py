@@ -18,6 +18,7 @@ from typing import Any
 
 from bodies import datafile
 
+from . import ecu_map
 from .errors import ScenarioError
 
 class _Optional:
@@ -74,6 +75,8 @@ SCHEMA: dict[str, Field] = {
     # then fails in ~1 % of a random sensitivity sample
     "control.derivative_filter_s": F(0.0003, float, 0.0, 1.0, unit="s"),
     "control.ring_priority": F(False, bool, doc="MG1 at its envelope: re-split MG2 so the ring torque is kept"),
+    "control.map": F(OPTIONAL, str, doc="ECU map file: control settings by operating point, which replace "
+                                        "these keys' values at the scenario's point (twin/ecu_map.py)"),
     "control.speed_filter_s": F(0.01, float, 0.0, 1.0, unit="s",
                                 doc="low-pass of the crank speed used for the ignition decision"),
     "battery.temperature_C": F(30.0, float, -40.0, 70.0, unit="°C"),
@@ -233,7 +236,7 @@ class Scenario:
         values.update({k: v for k, v in calibrated_values().items() if k in SCHEMA})
         for key, value in flat.items():
             values[key] = validate_key(key, value)
-        return cls(values, source)
+        return cls(ecu_map.apply(values, validate_key), source)
 
     @classmethod
     def from_file(cls, path: str | Path) -> "Scenario":
@@ -244,7 +247,7 @@ class Scenario:
         values = dict(self.values)
         for key, value in overrides.items():
             values[key] = validate_key(key, value)
-        return Scenario(values, self.source, {**self.overrides, **{k: values[k] for k in overrides}})
+        return Scenario(ecu_map.apply(values, validate_key), self.source, {**self.overrides, **{k: values[k] for k in overrides}})
 
     def label(self) -> str:
         """What ran, in one line: ``baseline + operating_point.name=A, control.compensation=true``."""
@@ -315,7 +318,8 @@ class Scenario:
     def hash(self) -> str:
         """Hash of the resolved scenario and the calibrated data values it runs with."""
         from .calibrated import calibrated_values
-        blob = json.dumps({"scenario": self.explicit(), "calibration": calibrated_values()},
+        blob = json.dumps({"scenario": self.explicit(), "calibration": calibrated_values(),
+                           **({"ecu_map": ecu_map.digest(self["control.map"])} if self["control.map"] else {})},
                           sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 

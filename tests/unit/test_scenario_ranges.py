@@ -62,8 +62,8 @@ def value_of(key):
     f = SCHEMA[key]
     if f.kind is bool:
         s = st.booleans()
-    elif f.kind is str:
-        s = st.sampled_from(f.choices)
+    elif f.kind is str:                   # a key with choices, or a path (control.map): any text
+        s = st.sampled_from(f.choices) if f.choices else st.text(max_size=12)
     else:
         s = st.floats(f.lo, f.hi, exclude_min=f.lo_open, allow_nan=False, allow_infinity=False)
     return st.one_of(s, st.just("none")) if f.default is OPTIONAL else s

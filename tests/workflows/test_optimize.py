@@ -281,3 +281,43 @@ def test_the_fidelity_summary_of_two_rankings():
     assert same["rho_j_max"] == pytest.approx(1.0) and same["best_quarter_kept"] == 1.0
     flipped = summary({"mean": cyl[::-1], "cylinder": cyl})
     assert flipped["rho_j_max"] == pytest.approx(-1.0) and flipped["best_quarter_kept"] == 0.0
+
+
+def test_the_robustness_table_reruns_the_optimum_over_the_draws(tmp_path):
+    """[robustness]: the bowl's optimum scattered by ±20 in S-curve a stays between the bowl's floor at
+    its IVC and the bowl at the scatter's ends, and every setting runs at every point and draw."""
+    spec = write(tmp_path, SPEC + textwrap.dedent("""
+        [robustness]
+        draws = 8
+        "control.scurve_a" = { offset = [-20, 20] }
+        "battery.temperature_C" = [0, 45]
+        """))
+    out = tmp_path / "out"
+    s = run_optimize(spec, out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    rows = read_table(out / "robustness" / "results.csv")
+    assert len(rows) == 3 * 2 * 8                       # BC, synthesis, optimum x points A, C x draws
+    from twin.workflows.runs.standins import bowl
+    floor = 10.0 + ((s.best["engine.ivc_deg"] - 90.0) / 10.0) ** 2
+    worst = max(bowl({"control": {"scurve_a": s.best["control.scurve_a"] + d}, "engine": {"ivc_deg": s.best["engine.ivc_deg"]},
+                      "operating_point": {"name": "A"}})["j_max"] for d in (-20.0, 20.0))
+    opt = [r for r in rows if r["study"] == "optimum" and r["point"] == "A"]
+    j_draws = [float(r["j_max"]) for r in opt]
+    assert floor - 1e-9 <= min(j_draws) < max(j_draws) <= worst + 1e-9
+    report = (out / "report.md").read_text()
+    assert "## Robustness: what the ECU cannot know" in report and "8 Latin-hypercube draws" in report
+
+
+def test_the_p90_statistic_is_no_larger_than_the_worst_case(tmp_path):
+    text = SPEC.replace("trials = 60", "trials = 8") + textwrap.dedent("""
+        [uncertain]
+        "control.scurve_a" = { offset = [-40, 40] }
+        [robust]
+        draws = 10
+        """)
+    worst = run_optimize(write(tmp_path, text), out=tmp_path / "w", workers=1, evaluator=BOWL, progress=io.StringIO())
+    p90 = run_optimize(write(tmp_path, text + 'statistic = "p90"\n', "p90.toml"), out=tmp_path / "p",
+                       workers=1, evaluator=BOWL, progress=io.StringIO())
+    tw, tp = trials(tmp_path / "w"), trials(tmp_path / "p")
+    assert tw[0]["control.scurve_a"] == tp[0]["control.scurve_a"]          # the same seeded first trial
+    assert float(tp[0]["j_max_worst"]) < float(tw[0]["j_max_worst"])
+    assert worst.trials == p90.trials == 8

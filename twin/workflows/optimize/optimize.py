@@ -14,6 +14,7 @@ A spec file (TOML)::
     batch = 16                                 # trials proposed and run together (NSGA-II population)
     sampler = "nsga2"                          # "nsga2" (pareto default), "tpe" (constrained default), "random"
     seed = 1
+    per_point_trials = 48                      # --per-point: trials of each point's search (per_point.py)
     [fixed]                                    # every run (optional)
     [variables]                                # the decision variables (factors, study/factors.py)
     "control.scurve_a" = { range = [5, 300], log = true }
@@ -24,6 +25,10 @@ A spec file (TOML)::
     [robust]
     draws = 3                                  # Latin-hypercube draws, the same for every trial
     seed = 1
+    statistic = "worst"                        # over the draws: "worst" or "p90" (the 90th percentile)
+    [robustness]                               # optional, report only: the optimum and [compare] re-run
+    draws = 16                                 # over what the ECU cannot know (robustness.py)
+    "battery.temperature_C" = [-10, 55]
     [compare]                                  # settings marked on the Pareto plot and in the per-point table
     BC = {}
     "IVCT + ICA" = { "engine.ivc_deg" = 150, "engine.initial_crank_angle_deg" = 160 }
@@ -59,13 +64,18 @@ from twin.workflows.runs.factors import (Factor, base_scenario, fail, option_int
 from twin.workflows.runs.progress import Progress
 from twin.workflows.runs.table import POINT_KEY, TABLE, read_table
 
+from . import robustness
+from .per_point import OUT_NAMES as per_point_names
+from .per_point import run_per_point
 from .search import _distribution, _finished, _requeue_interrupted, make_study, seed, seed_params, tell  # noqa: F401 (seed_params: public)
 from .trials import BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, STORAGE, TRIALS_TABLE, choose_optimum
 
 SPEC_KEYS = ("name", "title", "description", "base", "fixed", "points", "mode", "objective", "t_start_max", "trials",
-             "batch", "sampler", "seed", "variables", "uncertain", "robust", "compare")
+             "batch", "sampler", "seed", "variables", "uncertain", "robust", "compare", "per_point_trials",
+             "robustness")
 MODES = ("constrained", "pareto")
 SAMPLERS = ("nsga2", "tpe", "random")
+STATISTICS = ("worst", "p90")            # over a robust search's draws: the worst case or the 90th percentile
 ALL_POINTS = ["A", "B", "C", "D", "E", "F", "G", "H", "I"]
 
 
@@ -90,6 +100,9 @@ class OptimizeSpec:
     robust_seed: int = 1
     compare: dict[str, dict[str, Any]] = field(default_factory=dict)
     objective: str = "j_max"
+    per_point_trials: int = 48
+    robustness: Any = None                  # robustness.RobustnessSpec: the report's re-evaluation, or None
+    statistic: str = "worst"                # over the [uncertain] draws: "worst" or "p90"
 
     def draw_values(self) -> list[dict[str, Any]]:
         """The uncertain factors' draws (Latin hypercube, fixed seed): offsets or values; [{}] if none."""
@@ -139,7 +152,10 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
             fail(path, f"uncertain.{f.key}: an offset needs the key among the variables or in the base")
         if not f.offset and f.key in var_keys:
             fail(path, f"uncertain.{f.key}: a decision variable can only be scattered by an offset")
-    rb = section(path, tree, "robust", ("draws", "seed"))
+    rb = section(path, tree, "robust", ("draws", "seed", "statistic"))
+    statistic = rb.get("statistic", "worst")
+    if statistic not in STATISTICS:
+        fail(path, f"robust.statistic: expected one of {', '.join(STATISTICS)}, got {statistic!r}")
     draws = positive_int(path, rb, "robust", "draws", 3 if uncertain else 1)
     robust_seed = positive_int(path, rb, "robust", "seed", 1, 0)
     cmp = tree.get("compare", {})
@@ -157,7 +173,9 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
     return OptimizeSpec(name, str(tree.get("title", name)), str(tree.get("description", "")), path, base, fixed,
                         points, mode, None if bound is None else float(bound), trials, batch, sampler,
                         positive_int(path, tree, "top level", "seed", 1, 0), variables, uncertain, draws,
-                        robust_seed, {k: dict(v) for k, v in cmp.items()}, objective)
+                        robust_seed, {k: dict(v) for k, v in cmp.items()}, objective,
+                        positive_int(path, tree, "top level", "per_point_trials", 48),
+                        robustness.parse(path, tree, base.values), statistic)
 
 
 # --- evaluating settings ------------------------------------------------------------------
@@ -168,12 +186,18 @@ class Evaluation:
     runs: list[Run]
     rows: list[dict[str, str]] = field(default_factory=list)
     objective: str = "j_max"
+    statistic: str = "worst"
 
     def per_point(self, end_time_s: float) -> dict[str, tuple[float, float]]:
-        """Point -> (worst objective, worst t_start) over its draws; nan where a run failed."""
+        """Point -> (objective, t_start) over its draws, the worst or the 90th percentile
+        (``statistic``); nan where a run failed."""
         out: dict[str, list[tuple[float, float]]] = {}
         for run, row in zip(self.runs, self.rows):
             out.setdefault(run.point, []).append(run_values(row, end_time_s, self.objective))
+        if self.statistic == "p90":
+            import numpy as np
+            return {p: (float(np.percentile([v[0] for v in vs], 90)), float(np.percentile([v[1] for v in vs], 90)))
+                    for p, vs in out.items()}
         return {p: (max(v[0] for v in vs), max(v[1] for v in vs)) for p, vs in out.items()}
 
     def worst(self, end_time_s: float) -> tuple[float, float]:
@@ -230,7 +254,7 @@ class Evaluator:
         for label, value, settings in items:
             runs = settings_runs(self.spec, label, value, settings, len(self.runs))
             self.runs += runs
-            evals.append(Evaluation(settings, runs, objective=self.spec.objective))
+            evals.append(Evaluation(settings, runs, objective=self.spec.objective, statistic=self.spec.statistic))
         rows, executed, _ = execute_runs(self.runs, self.table, workers=self.workers, scheduler=self.scheduler,
                                          progress=self.progress, evaluator=self.evaluator, done=self.done,
                                          bar=self.bar)
@@ -253,12 +277,14 @@ class OptimizeSummary:
     wall_s: float
     report: Path
     objective: str = "j_max"
+    per_point_report: Path | None = None
 
     def text(self) -> str:
         best = ("no feasible trial" if self.best is None else
                 f"optimum: worst {self.objective} {self.best_values[0]:.4g}, worst t_start {self.best_values[1]:.3f} s")
         return (f"{self.trials} trials ({self.new_trials} now), {self.executed} runs simulated, "
-                f"{self.wall_s:.1f} s wall; {best}\nfolder  {self.out}\nreport  {self.report}")
+                f"{self.wall_s:.1f} s wall; {best}\nfolder  {self.out}\nreport  {self.report}"
+                + (f"\nmap     {self.per_point_report}" if self.per_point_report else ""))
 
 
 def default_out(spec_path: str | Path) -> Path:
@@ -269,16 +295,25 @@ def run_optimize(path: str | Path, out: str | Path | None = None, workers: int |
                  scheduler: str | None = None, resume: bool = False, overrides: dict[str, Any] | None = None,
                  trials: int | None = None, batch: int | None = None, storage: str | None = None,
                  evaluator: str | None = None, progress: TextIO | None = None,
-                 force: bool = False) -> OptimizeSummary:
-    """Search, compare with the [compare] settings, and write the folder."""
+                 force: bool = False, per_point: bool = False) -> OptimizeSummary:
+    """Search, compare with the [compare] settings, and write the folder; with ``per_point`` then
+    also the ECU map by condition point (per_point.py)."""
     t_wall = time.perf_counter()
     if workers is not None and workers < 1:
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
+    if per_point and storage is not None:
+        raise HevtwinError("optimize --per-point runs its searches in its own folder: it does not take --storage")
     spec = load_spec(path, overrides, trials, batch)
     out = claim_out(out if out is not None else default_out(path), force,
-                    (TABLE, STORAGE, TRIALS_TABLE, COMPARE_TABLE, BEST_SCENARIO, "report.md", "report.html"))
+                    (TABLE, STORAGE, TRIALS_TABLE, COMPARE_TABLE, BEST_SCENARIO, "report.md", "report.html")
+                    + (per_point_names if per_point else ()))
     with folder_locked(out, progress):        # one search per output folder (--storage: one folder per worker)
-        return _search(spec, out, workers, scheduler, resume, storage, evaluator, progress, t_wall)
+        summary = _search(spec, out, workers, scheduler, resume, storage, evaluator, progress, t_wall)
+        if per_point:
+            summary.per_point_report = run_per_point(spec, out, summary, spec.per_point_trials, workers, scheduler,
+                                                     resume, evaluator, progress, _search, Evaluator)
+            summary.wall_s = time.perf_counter() - t_wall
+        return summary
 
 
 def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, storage: str | None,
@@ -310,8 +345,14 @@ def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, sto
     if best is not None:
         items.append((OPTIMUM, OPTIMUM, dict(best.params)))
     refs = dict(zip([i[0] for i in items], ev.evaluate(items)))
-    report = write_outputs(out, spec, study, best, refs)
     end = float(spec.base["simulation.end_time_s"])
+    spreads = None
+    if spec.robustness is not None:
+        rs = spec.robustness
+        rbar = Progress(len(items) * len(spec.points) * rs.draws, progress)
+        spreads = robustness.evaluate(spec, rs, out, items, Evaluator, workers=workers, scheduler=scheduler,
+                                      resume=resume, evaluator=evaluator, progress=progress, bar=rbar)
+    report = write_outputs(out, spec, study, best, refs, spreads)
     return OptimizeSummary(out, len(study.trials), new, ev.executed, None if best is None else dict(best.params),
                            None if best is None else refs[OPTIMUM].worst(end), time.perf_counter() - t_wall,
                            report, spec.objective)

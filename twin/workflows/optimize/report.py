@@ -70,7 +70,7 @@ def write_best(path: Path, spec, best, values: tuple[float, float]) -> None:
     outdir.write_text(path, head + sc.to_toml())
 
 
-def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
+def write_outputs(out: Path, spec, study, best, refs: dict, spreads: dict | None = None) -> Path:
     obj, unit, fmt = _objective(spec)
     end = float(spec.base["simulation.end_time_s"])
     write_trials(out / TRIALS_TABLE, study, spec)
@@ -90,6 +90,9 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
     doc.h(1, spec.title)
     if spec.description:
         doc.p(spec.description)
+    short = summary_paragraph(spec, best, pp, {n: refs[n].worst(end) for n in names})
+    if short:
+        doc.p(short)
     done = completed(study)
     n_fail = sum(1 for t in study.trials if t.state.name == "FAIL")
     doc.p(f"Mode `{spec.mode}`, sampler `{spec.sampler}`, {len(study.trials)} trials ({len(done)} complete, "
@@ -136,6 +139,9 @@ def write_outputs(out: Path, spec, study, best, refs: dict) -> Path:
     for n in names:
         if n != OPTIMUM and OPTIMUM in refs:
             doc.p(comparison_sentence(n, refs[n], refs[OPTIMUM], spec, end))
+    if spreads:
+        from .robustness import add_section
+        add_section(doc, spec, spec.robustness, spreads, {n: refs[n].worst(end) for n in names}, fmt)
     failed = [t for t in study.trials if t.state.name == "FAIL"]
     if failed:
         doc.h(2, "Failed trials")
@@ -203,6 +209,36 @@ def _verdict(opt: tuple[float, float], ref: tuple[float, float]) -> str:
 def _dominates(opt: tuple[float, float], ref: tuple[float, float]) -> bool:
     """No harsher (objective within 1 % or below) and no slower (t_start within 1 ms or below)."""
     return opt[0] <= 1.01 * ref[0] and opt[1] <= ref[1] + 1e-3
+
+
+def summary_paragraph(spec, best, pp: dict, worst: dict) -> str | None:
+    """The report's first paragraph, in words: what to set, what it buys against BC and the
+    synthesis, what it costs in start time."""
+    if best is None or OPTIMUM not in pp:
+        return None
+    obj, unit, fmt = _objective(spec)
+    o = pp[OPTIMUM]
+    pts = [p for p in spec.points if p in o]
+    text = ("**In short.** Set " + ", ".join(f"`{k}` = {_val(v)}" for k, v in best.params.items())
+            + f" at every point: the worst case over {', '.join(pts)} is {fmt(worst[OPTIMUM][0])} {unit} with the "
+            f"slowest start {worst[OPTIMUM][1]:.3f} s.")
+    for name in ("BC", "synthesis"):
+        if name not in pp:
+            continue
+        r = pp[name]
+        better = [p for p in pts if o[p][0] < r[p][0]]
+        d = [100.0 * (r[p][0] - o[p][0]) / r[p][0] for p in better if r[p][0]]
+        quicker = [p for p in pts if o[p][1] < r[p][1]]
+        text += (f" Against {name} ({fmt(worst[name][0])} {unit}, slowest start {worst[name][1]:.3f} s) it is "
+                 f"smoother at {len(better)} of {len(pts)} points" + (f" (by {min(d):.0f}–{max(d):.0f} %)" if d else "")
+                 + f" and quicker at {len(quicker)}")
+        slower = [o[p][1] - r[p][1] for p in pts if o[p][1] > r[p][1]]
+        text += (f"; where it is slower, by up to {max(slower):.3f} s." if slower else ".")
+        if name == "synthesis" and spec.t_start_max and worst[name][1] > spec.t_start_max and better != pts:
+            text += (f" The synthesis is the smoother at {len(pts) - len(better)} of {len(pts)} points, but its slowest "
+                     f"start breaks the {spec.t_start_max:g} s bound, and no single setting within the bound "
+                     "matched it; an ECU map by point can (`--per-point`).")
+    return text
 
 
 def goal_sentence(spec, pp: dict, worst: dict) -> str | None:

@@ -52,3 +52,17 @@ def bowl(tree: dict) -> dict:
     j = ((a - 120) / 10) ** 2 + ((ivc - 90) / 10) ** 2 + (10.0 if point == "A" else 0.0)
     j += 1.0 if value(tree, "control.compensation", False) else 0.0
     return {"status": "ok", "j_max": j, "t_start": 0.3 + a / 1000, "t0": 0.17}
+
+
+#: the point-dependent bowl's minimum of S-curve a at each point (IVC's is 90° at every point)
+BOWL_A_BY_POINT = {"A": 60.0, "C": 180.0}
+
+
+def bowl_by_point(tree: dict) -> dict:
+    """:func:`bowl` with the best S-curve a depending on the point (BOWL_A_BY_POINT): no single a is
+    best at both, so a map by point beats any one setting. t_start = 0.3 + a/1000."""
+    a = float(value(tree, "control.scurve_a", 100.0))
+    ivc = float(value(tree, "engine.ivc_deg", 50.0))
+    point = value(tree, "operating_point.name", "C")
+    j = ((a - BOWL_A_BY_POINT.get(point, 120.0)) / 10) ** 2 + ((ivc - 90) / 10) ** 2 + (10.0 if point == "A" else 0.0)
+    return {"status": "ok", "j_max": j, "t_start": 0.3 + a / 1000, "t0": 0.17}

@@ -1,0 +1,146 @@
+"""``hevtwin optimize SPEC --per-point``: the ECU's start-calibration map, one set of control settings
+per condition point.
+
+An ECU is calibrated by tables over the operating point, not by one setting for every start. The
+command runs the spec's search as usual (one setting for all points, the worst case deciding), then,
+with the engine's hardware settings (every variable that is not ``control.*``: IVC timing and stop
+position are one choice for the car) held at that search's optimum, one search per point over the
+``control.*`` variables alone. Each point's search is seeded with the single setting's control
+values and the spec's [compare] settings, so it starts where the single setting is. Its optimum
+(least j_max, or the spec's objective, with t_start within the spec's bound) becomes the point's
+row of ``DIR/ecu_map.toml`` (twin/ecu_map.py); a point whose search finds nothing within the bound
+keeps the single setting. The map is then validated the way a user would use it: A–I are run
+again with ``control.map`` pointing at the file, beside BC, the spec's [compare] settings and the
+single setting, into ``DIR/per_point.md`` (and ``per_point.csv``).
+
+Folder: the single search's files, ``per_point/<P>/`` (each point's search, a complete optimize
+folder with its own report), ``per_point/results.csv`` (the validation runs), ``ecu_map.toml``,
+``per_point.md``, ``per_point.csv``.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+from twin import ecu_map, outdir
+from twin.errors import HevtwinError
+
+MAP_FILE, REPORT, TABLE_FILE, FOLDER = "ecu_map.toml", "per_point.md", "per_point.csv", "per_point"
+SINGLE = "single setting"
+MAP = "ECU map"
+OUT_NAMES = (MAP_FILE, REPORT, TABLE_FILE)
+
+
+def point_spec(spec, point: str, hardware: dict[str, Any], single: dict[str, Any], trials: int):
+    """The search at one point: the control variables alone, the hardware held at the single
+    setting's values, the single setting and the spec's [compare] settings as seeds (no robustness
+    table: that is the single search's)."""
+    control = [f for f in spec.variables if f.key.startswith("control.")]
+    if not control:
+        raise HevtwinError("optimize --per-point: the spec has no control.* variable to map by point")
+    # a compared setting that leaves the hardware to the base runs here on the single optimum's hardware
+    compare = {SINGLE: dict(single)}
+    for name, settings in spec.compare.items():
+        compare[name if all(k in settings for k in hardware) else f"{name} control"] = settings
+    return dataclasses.replace(spec, name=f"{spec.name}-{point}",
+                               title=f"Point {point}: the control settings, hardware as the single optimum",
+                               points=[point], variables=control, base=spec.base.with_overrides(hardware),
+                               trials=trials, batch=min(spec.batch, trials), compare=compare, robustness=None)
+
+
+def run_per_point(spec, out: Path, summary, trials: int, workers, scheduler, resume: bool,
+                  evaluator: str | None, progress: TextIO | None, search, evaluator_cls) -> Path:
+    """After the single search (``summary``): the per-point searches, the map, its validation and
+    the report; returns the report's path. ``search`` is optimize._search, ``evaluator_cls``
+    optimize.Evaluator."""
+    from twin.workflows.runs.progress import Progress
+    if summary.best is None:
+        raise HevtwinError("optimize --per-point: the single search found no setting within the t_start bound, "
+                           "so there are no hardware settings to hold while the map is searched")
+    best = summary.best
+    hardware = {k: v for k, v in best.items() if not k.startswith("control.")}
+    single = {k: v for k, v in best.items() if k.startswith("control.")}
+    rows: dict[str, dict[str, Any]] = {}
+    found: dict[str, bool] = {}
+    for p in spec.points:
+        sub = point_spec(spec, p, hardware, single, trials)
+        folder = outdir.claim(out / FOLDER / p, names=("results.csv", "optuna.db", "trials.csv", "report.md"))
+        s = search(sub, folder, workers, scheduler, resume, None, evaluator, progress, time.perf_counter())
+        found[p] = s.best is not None
+        rows[p] = {**single, **(s.best or {})}
+    keys = [f.key for f in spec.variables if f.key.startswith("control.")]
+    map_path = outdir.write_text(out / MAP_FILE, ecu_map.dumps(
+        keys, rows, f"ECU start map of {spec.title} (hevtwin optimize --per-point)", str(spec.path)))
+    # validation: A–I again, the map read by the ECU, beside the single setting and the references
+    vfolder = outdir.claim(out / FOLDER, names=("results.csv",))
+    items = [(name, name, settings) for name, settings in spec.compare.items()]
+    items += [(SINGLE, SINGLE, dict(best)), (MAP, MAP, {**hardware, ecu_map.MAP_KEY: str(map_path.resolve())})]
+    bar = Progress(len(items) * spec.runs_per_trial, progress)
+    ev = evaluator_cls(spec, vfolder, workers, scheduler, resume, evaluator, progress, bar)
+    evals = dict(zip([i[0] for i in items], ev.evaluate(items)))
+    end = float(spec.base["simulation.end_time_s"])
+    return _write_report(out, spec, keys, rows, found, evals, end)
+
+
+def _write_report(out: Path, spec, keys, rows, found, evals, end: float) -> Path:
+    names = list(evals)
+    per = {n: e.per_point(end) for n, e in evals.items()}
+    obj, bound = spec.objective, spec.t_start_max
+    with outdir.replacing(out / TABLE_FILE) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["point", *(f"{n} {c}" for n in names for c in (obj, "t_start"))])
+        for p in spec.points:
+            w.writerow([p, *(x for n in names for x in per[n][p])])
+    m, s = per[MAP], per[SINGLE]
+    smoother = [p for p in spec.points if m[p][0] < s[p][0]]
+    dominates = [p for p in spec.points if m[p][0] <= s[p][0] and m[p][1] <= s[p][1]]
+    within = [p for p in spec.points if bound is None or m[p][1] <= bound]
+    lines = [f"# {spec.title}: the ECU map by condition point", ""]
+    worst_m = max(v[0] for v in m.values()), max(v[1] for v in m.values())
+    worst_s = max(v[0] for v in s.values()), max(v[1] for v in s.values())
+    lines += [f"One set of control settings per point ({', '.join(f'`{k}`' for k in keys)}), the engine's "
+              "hardware settings held at the single search's optimum. The map is smoother than the single "
+              f"setting at {len(smoother)} of {len(spec.points)} points and dominates it (smoother or as smooth, "
+              f"and no slower) at {len(dominates)}; its worst case is {worst_m[0]:.1f} m/s³ / {worst_m[1]:.3f} s "
+              f"against the single setting's {worst_s[0]:.1f} / {worst_s[1]:.3f} s"
+              + (f"; {len(within)} of {len(spec.points)} of its starts are within the bound of {bound:g} s."
+                 if bound is not None else "."), ""]
+    slower = [p for p in spec.points if m[p][1] > s[p][1]]
+    if slower:
+        dt = max(m[p][1] - s[p][1] for p in slower)
+        lines.append(f"What it costs: the map starts later than the single setting at {len(slower)} of "
+                     f"{len(spec.points)} points ({', '.join(slower)}), by up to {dt:.3f} s: each point's search "
+                     f"takes the smoothest start within the bound, not the quickest.")
+        lines.append("")
+    for name in spec.compare:
+        c = per[name]
+        better = [p for p in spec.points if m[p][0] <= c[p][0]]
+        lines.append(f"Against **{name}**: the map is no harsher at {len(better)} of {len(spec.points)} points"
+                     + (f" (not at {', '.join(p for p in spec.points if p not in better)})"
+                        if len(better) < len(spec.points) else "") + ".")
+    lines += ["", f"## {obj} [m/s³] / t_start [s] at each point, re-run with the map", "",
+              "| point | " + " | ".join(names) + " | map vs single |", "|---|" + "---|" * (len(names) + 1)]
+    for p in spec.points:
+        d = 100.0 * (m[p][0] - s[p][0]) / s[p][0] if s[p][0] else float("nan")
+        lines.append(f"| {p} | " + " | ".join(f"{per[n][p][0]:.1f} / {per[n][p][1]:.3f}" for n in names)
+                     + f" | {d:+.0f} % |")
+    lines += ["", "## The map (`ecu_map.toml`)", "", "| point | " + " | ".join(f"`{k}`" for k in keys) + " |",
+              "|---|" + "---|" * len(keys)]
+    for p in spec.points:
+        note = "" if found[p] else " (nothing within the bound: the single setting)"
+        lines.append(f"| {p}{note} | " + " | ".join(_cell(rows[p][k]) for k in keys) + " |")
+    lines += ["", f"Each point's own search: `{FOLDER}/<point>/report.md`. Use the map in any run with "
+              f"`--set {ecu_map.MAP_KEY}={out / MAP_FILE}`."]
+    return outdir.write_text(out / REPORT, "\n".join(lines) + "\n")
+
+
+def _cell(v) -> str:
+    if isinstance(v, bool):
+        return "on" if v else "off"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
