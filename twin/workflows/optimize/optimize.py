@@ -12,7 +12,7 @@ A spec file (TOML)::
                                                # search (constrained), or which front point is the optimum (pareto)
     trials = 192                               # trials in the search (all workers together)
     batch = 16                                 # trials proposed and run together (NSGA-II population)
-    sampler = "nsga2"                          # "nsga2" (pareto default), "tpe" (constrained default), "random"
+    sampler = "tpe"                            # "tpe" (default: docs/optimize/samplers.md), "nsga2", "random"
     seed = 1
     per_point_trials = 48                      # --per-point: trials of each point's search (per_point.py)
     [fixed]                                    # every run (optional)
@@ -141,7 +141,7 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
         fail(path, f"t_start_max: expected a positive number of seconds, got {bound!r}")
     if mode == "constrained" and bound is None:
         fail(path, "t_start_max: the constrained mode needs the bound on the worst-case t_start")
-    sampler = tree.get("sampler", "nsga2" if mode == "pareto" else "tpe")
+    sampler = tree.get("sampler", "tpe")      # docs/optimize/samplers.md: the best final front, seeds agree
     if sampler not in SAMPLERS:
         fail(path, f"sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
     variables = parse_factors(path, tree, "variables")

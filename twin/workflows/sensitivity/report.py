@@ -108,6 +108,7 @@ def _stability(o) -> str:
     b = [half.index(k) for k in keys]
     rho = float(spearmanr(a, b).statistic) if len(set(b)) > 1 else float("nan")
     shared = len(set(full[:3]) & set(half[:3]))
+    five = len(set(full[:5]) & set(half[:5]))
     moved = max(abs(full.index(k) - half.index(k)) for k in keys)
     if shared == 3 and rho >= 0.8 and moved <= 2:
         verdict = "stable"
@@ -121,6 +122,7 @@ def _stability(o) -> str:
     rho_text = "—" if rho != rho else f"{rho:.2f}"
     return (f"Ranking stability (the first half of the design, {size}): {shared} of the top three shared"
             + ("" if shared == 3 else f" (at half size: {_names(half[:3])})")
+            + f", {five} of the top five"
             + f", Spearman ρ = {rho_text} over the {len(keys)} factors that matter, which move by at most "
             f"{moved} places: {verdict}.")
 
@@ -224,6 +226,49 @@ def choice_section(doc, spec, outcomes: list) -> None:
                 doc.bullets([direction_words(factors[k], o) + "." for k in ks])
 
 
+def _way(f, o) -> str:
+    """A factor's direction in two words (Morris μ against μ*), as direction_words decides it."""
+    ix = o.indices[f.key]
+    mu, mu_star = ix["mu"], max(ix["mu_star"], 1e-300)
+    if f.values is not None and len(f.values) > 2:
+        return "by value"
+    if abs(mu) < 0.3 * mu_star:
+        return "either way"
+    return ("on" if f.values is not None and len(f.values) == 2 else "higher") + (" lowers it" if mu < 0 else " raises it")
+
+
+def short_paragraph(spec, outcomes: list) -> str | None:
+    """The report's first paragraph, in words: per output, the settings and conditions that decide it
+    (Morris μ*, at least 10 % of the largest), the directions of the top settings, what is negligible
+    for every output, and how sure the top Sobol' indices are."""
+    morris = {o.output: o for o in outcomes if o.method == "morris" and o.indices}
+    sobol = {o.output: o for o in outcomes if o.method == "sobol" and o.indices}
+    if not morris:
+        return None
+    factors = {f.key: f for f in spec.factors}
+    parts = []
+    for out, o in morris.items():
+        rank = [k for k in o.ranking() if k in factors]
+        top = max(o.indices[rank[0]]["mu_star"], 1e-300)
+        big = [k for k in rank if o.indices[k]["mu_star"] >= 0.1 * top]
+        st = [k for k in big if not is_condition(k)][:2]
+        co = [k for k in big if is_condition(k)][:2]
+        parts.append(f"{out}: the settings " + (", ".join(f"`{k}` ({_way(factors[k], o)})" for k in st) or "none")
+                     + ", the conditions " + (", ".join(f"`{k}`" for k in co) or "none"))
+    negligible = [k for k in factors if all(o.indices[k]["mu_star"] < 0.02 * max(
+        o.indices[o.ranking()[0]]["mu_star"], 1e-300) for o in morris.values())]
+    text = "**In short.** What decides each output (Morris μ* ≥ 10 % of the largest, the largest first): " \
+        + "; ".join(parts) + "."
+    if negligible:
+        text += f" Negligible for every output: {_names(negligible)}."
+    if sobol:
+        ci = {out: max(o.indices[k]["ST_conf"] for k in o.ranking()[:3]) for out, o in sobol.items()}
+        n = next(iter(sobol.values())).groups_total
+        text += (f" The top three Sobol' S_T are known to ± " + ", ".join(f"{v:.2f} ({out})" for out, v in ci.items())
+                 + f" at N = {n} base samples.")
+    return text
+
+
 def write_report(out: Path, spec, outcomes: list, rows: list[dict]) -> Path:
     figs = out / FIG_DIR
     outdir.retire(out, under=FIG_DIR)          # the figures of an earlier report (only files hevtwin wrote)
@@ -232,6 +277,9 @@ def write_report(out: Path, spec, outcomes: list, rows: list[dict]) -> Path:
     doc.h(1, spec.title)
     if spec.description:
         doc.p(spec.description)
+    short = short_paragraph(spec, outcomes)
+    if short:
+        doc.p(short)
     status = [r["status"] for r in rows]
     sizes = ", ".join(f"{m}: {n} runs" for m, n in spec.runs_per_method().items())
     doc.p(f"{len(spec.factors)} factors, spec `{spec.path.name}`, {spec.base['engine.model']} engine; "
