@@ -55,12 +55,15 @@ def simulation_settings(sc: Scenario, end_time_s: float) -> exu.SimulationSettin
 def retry_settings(sc: Scenario) -> list[dict]:
     """The solver settings a start whose Newton solve failed is run again with, in order: full
     Newton (a fresh Jacobian every iteration: modified Newton's kept Jacobian can fail at the B1
-    release's stick-slip switch), then full Newton at half the step -- unless half the step falls
-    below the scenario's smallest allowed ``solver.step_s``."""
+    release's stick-slip switch), then half the step, then full Newton at half the step -- the
+    last two unless half the step falls below the scenario's smallest allowed ``solver.step_s``.
+    Half the step with modified Newton comes before full Newton at half the step: at a hard
+    release (a sensitivity run at point I, MG1 ratio 1.38, compensation on) full Newton fails at
+    both steps where modified Newton at half the step converges."""
     fixes = [{"solver.newton_modified": False}]
     half = sc["solver.step_s"] / 2
     if half >= SCHEMA["solver.step_s"].lo:
-        fixes.append({"solver.newton_modified": False, "solver.step_s": half})
+        fixes += [{"solver.step_s": half}, {"solver.newton_modified": False, "solver.step_s": half}]
     return fixes
 
 
@@ -86,6 +89,8 @@ def with_retry(sc: Scenario, run_once):
             continue
         raw.scenario, raw.retry = sc_fix, {"after": first, "with": fix}
         return raw
-    tried = " and with ".join(("full Newton" if "solver.step_s" not in fix else f"h = {fix['solver.step_s']:g} s")
-                              for fix in fixes)
+    def said(fix):
+        h = f"h = {fix['solver.step_s']:g} s" if "solver.step_s" in fix else ""
+        return " at ".join(x for x in ("full Newton" if "solver.newton_modified" in fix else "", h) if x)
+    tried = ", ".join(said(f) for f in fixes[:-1]) + (" and " if len(fixes) > 1 else "") + said(fixes[-1])
     raise SimulationError(f"{first}; the retries with {tried} failed too")

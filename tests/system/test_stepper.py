@@ -195,14 +195,33 @@ def test_retries_that_fail_too_end_in_one_named_error(monkeypatch):
         raise SimulationError("solver did not converge in the step from t = 0.1570 s (Newton failed)")
 
     monkeypatch.setattr(sim_mod, "_simulate_once", failing)
-    with pytest.raises(SimulationError, match=r"t = 0\.1570 s .*retries with full Newton and with h = 0\.00025 s failed too"):
+    with pytest.raises(SimulationError, match=r"t = 0\.1570 s .*retries with full Newton, h = 0\.00025 s and full "
+                                              r"Newton at h = 0\.00025 s failed too"):
         api.run("scenarios/baseline.toml", {"engine.model": "mean"})
-    assert calls == [(True, 5e-4), (False, 5e-4), (False, 2.5e-4)]
+    assert calls == [(True, 5e-4), (False, 5e-4), (True, 2.5e-4), (False, 2.5e-4)]
     calls.clear()                    # at the smallest allowed step there is no half step to try
     with pytest.raises(SimulationError, match=r"retries with full Newton failed too"):
         api.run("scenarios/baseline.toml", {"engine.model": "mean", "solver.step_s": 1e-5,
                                             "output.sample_time_s": 5e-4})
     assert calls == [(True, 1e-5), (False, 1e-5)]
+
+
+#: a sensitivity run (Sobol' N = 1024) whose release step fails with modified and full Newton at
+#: h = 5e-4 s and with full Newton at 2.5e-4 s, and converges with modified Newton at 2.5e-4 s
+HARD_I = {"engine.coolant_temp_C": 60.539604779332876, "engine.ert_ratio": 0.6305949993431568,
+          "engine.initial_crank_angle_deg": 87.34818144701421, "engine.manifold_pressure_kPa": 83.50044924020767,
+          "engine.ivc_deg": 57.63201154768467, "control.scurve_a": 189.9528944438275,
+          "control.scurve_b": 308.81752553395927, "control.scurve_c": 0.2462088227737695,
+          "battery.temperature_C": 13.786268043331802, "battery.soc_pct": 59.2984102666378,
+          "battery.discharge_limit_kW": 50.529312430880964, "battery.charge_limit_kW": 44.185095615684986,
+          "motors.mg1_torque_ratio": 1.3767276257276535, "motors.mg2_torque_ratio": 0.9818681931123137,
+          "control.torque_rate_limit_Nm_s": 10000, "control.compensation": True, "operating_point.name": "I"}
+
+
+def test_a_hard_release_is_rescued_by_half_the_step():
+    res = api.run("scenarios/baseline.toml", HARD_I)
+    assert res.metrics["solver_retry"]["with"] == {"solver.step_s": 2.5e-4}
+    assert res.metrics["status"] == "ok" and res.metrics["t_start"] is not None
 
 
 def test_full_newton_reaches_the_modified_newton_solution():
