@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import os
 import time
 from pathlib import Path
 from typing import Any, TextIO
@@ -73,7 +74,7 @@ def run_per_point(spec, out: Path, summary, trials: int, workers, scheduler, res
         rows[p] = {**single, **(s.best or {})}
     keys = [f.key for f in spec.variables if f.key.startswith("control.")]
     map_path = outdir.write_text(out / MAP_FILE, ecu_map.dumps(
-        keys, rows, f"ECU start map of {spec.title} (hevtwin optimize --per-point)", str(spec.path)))
+        keys, rows, f"ECU start map of {spec.title} (hevtwin optimize --per-point)", _shown(spec.path)))
     # validation: A–I again, the map read by the ECU, beside the single setting and the references
     vfolder = outdir.claim(out / FOLDER, names=("results.csv",))
     items = [(name, name, settings) for name, settings in spec.compare.items()]
@@ -82,10 +83,10 @@ def run_per_point(spec, out: Path, summary, trials: int, workers, scheduler, res
     ev = evaluator_cls(spec, vfolder, workers, scheduler, resume, evaluator, progress, bar)
     evals = dict(zip([i[0] for i in items], ev.evaluate(items)))
     end = float(spec.base["simulation.end_time_s"])
-    return _write_report(out, spec, keys, rows, found, evals, end)
+    return _write_report(out, spec, keys, rows, found, evals, end, hardware)
 
 
-def _write_report(out: Path, spec, keys, rows, found, evals, end: float) -> Path:
+def _write_report(out: Path, spec, keys, rows, found, evals, end: float, hardware: dict) -> Path:
     names = list(evals)
     per = {n: e.per_point(end) for n, e in evals.items()}
     obj, bound = spec.objective, spec.t_start_max
@@ -132,9 +133,16 @@ def _write_report(out: Path, spec, keys, rows, found, evals, end: float) -> Path
     for p in spec.points:
         note = "" if found[p] else " (nothing within the bound: the single setting)"
         lines.append(f"| {p}{note} | " + " | ".join(_cell(rows[p][k]) for k in keys) + " |")
-    lines += ["", f"Each point's own search: `{FOLDER}/<point>/report.md`. Use the map in any run with "
-              f"`--set {ecu_map.MAP_KEY}={out / MAP_FILE}`."]
+    hw = "".join(f" --set {k}={v!r}" for k, v in hardware.items())       # exact: the run reproduces the table
+    lines += ["", f"Each point's own search: `{FOLDER}/<point>/report.md`. Use the map with the hardware it was "
+              f"searched for: `hevtwin run SCENARIO --set {ecu_map.MAP_KEY}={_shown(out / MAP_FILE)}{hw}`."]
     return outdir.write_text(out / REPORT, "\n".join(lines) + "\n")
+
+
+def _shown(path: Path) -> str:
+    """A path as a report shows it: from the working directory when it lies below it."""
+    rel = os.path.relpath(Path(path).resolve(), Path.cwd())
+    return str(path) if rel.startswith("..") else rel
 
 
 def _cell(v) -> str:

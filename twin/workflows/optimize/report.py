@@ -230,7 +230,7 @@ def summary_paragraph(spec, best, pp: dict, worst: dict) -> str | None:
         d = [100.0 * (r[p][0] - o[p][0]) / r[p][0] for p in better if r[p][0]]
         quicker = [p for p in pts if o[p][1] < r[p][1]]
         text += (f" Against {name} ({fmt(worst[name][0])} {unit}, slowest start {worst[name][1]:.3f} s) it is "
-                 f"smoother at {len(better)} of {len(pts)} points" + (f" (by {min(d):.0f}–{max(d):.0f} %)" if d else "")
+                 f"smoother at {len(better)} of {len(pts)} points" + (_by(d) if d else "")
                  + f" and quicker at {len(quicker)}")
         slower = [o[p][1] - r[p][1] for p in pts if o[p][1] > r[p][1]]
         text += (f"; where it is slower, by up to {max(slower):.3f} s." if slower else ".")
@@ -239,6 +239,11 @@ def summary_paragraph(spec, best, pp: dict, worst: dict) -> str | None:
                      f"start breaks the {spec.t_start_max:g} s bound, and no single setting within the bound "
                      "matched it; an ECU map by point can (`--per-point`).")
     return text
+
+
+def _by(d: list[float]) -> str:
+    lo, hi = f"{min(d):.0f}", f"{max(d):.0f}"
+    return f" (by {lo} %)" if lo == hi else f" (by {lo}–{hi} %)"
 
 
 def goal_sentence(spec, pp: dict, worst: dict) -> str | None:
