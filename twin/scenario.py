@@ -247,7 +247,8 @@ class Scenario:
         values = dict(self.values)
         for key, value in overrides.items():
             values[key] = validate_key(key, value)
-        return Scenario(ecu_map.apply(values, validate_key), self.source, {**self.overrides, **{k: values[k] for k in overrides}})
+        return Scenario(ecu_map.apply(values, validate_key), self.source,
+                        {**self.overrides, **{k: values[k] for k in overrides}})
 
     def label(self) -> str:
         """What ran, in one line: ``baseline + operating_point.name=A, control.compensation=true``."""

@@ -114,9 +114,9 @@ def add_section(doc, spec, rs: RobustnessSpec, spreads: dict[str, SettingSpread]
                  if worse else "No compared setting is smoother in the worst case over the draws."))
         late = [(t, c) for t, c in zip(o.draw_t, o.conditions) if bound is not None and t > bound]
         if late:
+            said = [f"{t:.3f} s at " + ", ".join(f"`{k}` = {_v(v)}" for k, v in c.items()) for t, c in late]
             doc.p("The draws in which one of the optimum's starts breaks the bound (its slowest start; the "
-                  "drawn conditions): " + "; ".join(f"{t:.3f} s at " + ", ".join(f"`{k}` = {_v(v)}" for k, v in c.items())
-                                                    for t, c in late) + ".")
+                  "drawn conditions): " + "; ".join(said) + ".")
 
 
 def _v(v) -> str:

@@ -234,7 +234,8 @@ def _way(f, o) -> str:
         return "by value"
     if abs(mu) < 0.3 * mu_star:
         return "either way"
-    return ("on" if f.values is not None and len(f.values) == 2 else "higher") + (" lowers it" if mu < 0 else " raises it")
+    what = "on" if f.values is not None and len(f.values) == 2 else "higher"
+    return what + (" lowers it" if mu < 0 else " raises it")
 
 
 def short_paragraph(spec, outcomes: list) -> str | None:
