@@ -55,15 +55,19 @@ def simulation_settings(sc: Scenario, end_time_s: float) -> exu.SimulationSettin
 def retry_settings(sc: Scenario) -> list[dict]:
     """The solver settings a start whose Newton solve failed is run again with, in order: full
     Newton (a fresh Jacobian every iteration: modified Newton's kept Jacobian can fail at the B1
-    release's stick-slip switch), then half the step, then full Newton at half the step -- the
-    last two unless half the step falls below the scenario's smallest allowed ``solver.step_s``.
-    Half the step with modified Newton comes before full Newton at half the step: at a hard
-    release (a sensitivity run at point I, MG1 ratio 1.38, compensation on) full Newton fails at
-    both steps where modified Newton at half the step converges."""
+    release's stick-slip switch), then half the step, then full Newton at half the step, then a
+    quarter of the step -- each only while the step stays at or above the scenario's smallest
+    allowed ``solver.step_s``. Measured on the failures of a Sobol' design (N = 1024, 20,896
+    runs, 13 failed every earlier retry): at a hard release at point I (MG1 ratio 1.38,
+    compensation on) modified Newton at half the step converges where full Newton fails at both
+    steps; at point G (MG1 ratio 0.53, a stop position of 155°, a cold battery) only a quarter
+    of the step does."""
     fixes = [{"solver.newton_modified": False}]
     half = sc["solver.step_s"] / 2
     if half >= SCHEMA["solver.step_s"].lo:
         fixes += [{"solver.step_s": half}, {"solver.newton_modified": False, "solver.step_s": half}]
+    if half / 2 >= SCHEMA["solver.step_s"].lo:
+        fixes.append({"solver.step_s": half / 2})
     return fixes
 
 

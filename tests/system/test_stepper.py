@@ -195,10 +195,10 @@ def test_retries_that_fail_too_end_in_one_named_error(monkeypatch):
         raise SimulationError("solver did not converge in the step from t = 0.1570 s (Newton failed)")
 
     monkeypatch.setattr(sim_mod, "_simulate_once", failing)
-    with pytest.raises(SimulationError, match=r"t = 0\.1570 s .*retries with full Newton, h = 0\.00025 s and full "
-                                              r"Newton at h = 0\.00025 s failed too"):
+    with pytest.raises(SimulationError, match=r"t = 0\.1570 s .*retries with full Newton, h = 0\.00025 s, full "
+                                              r"Newton at h = 0\.00025 s and h = 0\.000125 s failed too"):
         api.run("scenarios/baseline.toml", {"engine.model": "mean"})
-    assert calls == [(True, 5e-4), (False, 5e-4), (True, 2.5e-4), (False, 2.5e-4)]
+    assert calls == [(True, 5e-4), (False, 5e-4), (True, 2.5e-4), (False, 2.5e-4), (True, 1.25e-4)]
     calls.clear()                    # at the smallest allowed step there is no half step to try
     with pytest.raises(SimulationError, match=r"retries with full Newton failed too"):
         api.run("scenarios/baseline.toml", {"engine.model": "mean", "solver.step_s": 1e-5,
@@ -218,9 +218,21 @@ HARD_I = {"engine.coolant_temp_C": 60.539604779332876, "engine.ert_ratio": 0.630
           "control.torque_rate_limit_Nm_s": 10000, "control.compensation": True, "operating_point.name": "I"}
 
 
-def test_a_hard_release_is_rescued_by_half_the_step():
-    res = api.run("scenarios/baseline.toml", HARD_I)
-    assert res.metrics["solver_retry"]["with"] == {"solver.step_s": 2.5e-4}
+#: one that fails every retry down to full Newton at 2.5e-4 s and converges at a quarter step
+HARD_G = {"engine.coolant_temp_C": 84.65431885793805, "engine.ert_ratio": 0.8099641099572181,
+          "engine.initial_crank_angle_deg": 155.53443408571184, "engine.manifold_pressure_kPa": 75.86989990528673,
+          "engine.ivc_deg": 71.6218126937747, "control.scurve_a": 89.9692055093573,
+          "control.scurve_b": 101.6983647365123, "control.scurve_c": 0.20042963647283613,
+          "battery.temperature_C": -6.227950723841786, "battery.soc_pct": 40.52055187523365,
+          "battery.discharge_limit_kW": 43.165701259858906, "battery.charge_limit_kW": 33.83131630718708,
+          "motors.mg1_torque_ratio": 0.532861793693155, "motors.mg2_torque_ratio": 0.9921974023804068,
+          "control.torque_rate_limit_Nm_s": "none", "control.compensation": True, "operating_point.name": "G"}
+
+
+@pytest.mark.parametrize("case, fix", [(HARD_I, {"solver.step_s": 2.5e-4}), (HARD_G, {"solver.step_s": 1.25e-4})])
+def test_a_hard_release_is_rescued_by_a_smaller_step(case, fix):
+    res = api.run("scenarios/baseline.toml", case)
+    assert res.metrics["solver_retry"]["with"] == fix
     assert res.metrics["status"] == "ok" and res.metrics["t_start"] is not None
 
 
