@@ -321,3 +321,18 @@ def test_the_p90_statistic_is_no_larger_than_the_worst_case(tmp_path):
     assert tw[0]["control.scurve_a"] == tp[0]["control.scurve_a"]          # the same seeded first trial
     assert float(tp[0]["j_max_worst"]) < float(tw[0]["j_max_worst"])
     assert worst.trials == p90.trials == 8
+
+
+def test_nsga2_puts_the_seeded_trials_in_its_first_generation(tmp_path):
+    """The enqueued [compare] settings are members of NSGA-II's generation 0 (so they can be
+    parents), and generation 1 begins after one population."""
+    import optuna
+    text = SPEC.replace('mode = "constrained"', 'mode = "pareto"').replace("trials = 60", "trials = 16") \
+        .replace("batch = 8", 'batch = 8\nsampler = "nsga2"')
+    out = tmp_path / "out"
+    run_optimize(write(tmp_path, text), out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    study = optuna.load_study(study_name="spec", storage=f"sqlite:///{out / 'optuna.db'}")
+    key = next(k for t in study.trials for k in t.system_attrs if k.endswith(":generation"))
+    gens = [t.system_attrs.get(key) for t in study.trials]
+    assert gens[:2] == [0, 0] and "fixed_params" in study.trials[0].system_attrs      # the two seeds
+    assert gens == [0] * 8 + [1] * 8

@@ -67,7 +67,8 @@ from twin.workflows.runs.table import POINT_KEY, TABLE, read_table
 from . import robustness
 from .per_point import OUT_NAMES as per_point_names
 from .per_point import run_per_point
-from .search import _distribution, _finished, _requeue_interrupted, make_study, seed, seed_params, tell  # noqa: F401 (seed_params: public)
+from .search import (_distribution, _finished, _requeue_interrupted, make_study, place_in_generation, seed,  # noqa: F401
+                     seed_params, tell)                                            # (seed_params: public)
 from .trials import BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, STORAGE, TRIALS_TABLE, choose_optimum
 
 SPEC_KEYS = ("name", "title", "description", "base", "fixed", "points", "mode", "objective", "t_start_max", "trials",
@@ -336,6 +337,7 @@ def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, sto
     while (left := spec.trials - _finished(study)) > 0:
         batch_trials = [study.ask({f.key: _distribution(f) for f in spec.variables})
                         for _ in range(min(spec.batch, left))]
+        place_in_generation(study, batch_trials)
         evals = ev.evaluate([("trial", t.number, dict(t.params)) for t in batch_trials])
         for t, e in zip(batch_trials, evals):
             tell(study, t, e, spec)

@@ -96,6 +96,17 @@ def seed(study, spec) -> list[str]:
     return list(seeds)
 
 
+def place_in_generation(study, trials) -> None:
+    """A genetic sampler (NSGA-II) numbers its generations only for the trials it samples: an
+    enqueued trial (the seeds) gets no generation, so it never joins a population and is never a
+    parent. Ask the sampler for each trial's generation now, which assigns one where it is missing."""
+    gen = getattr(study.sampler, "get_trial_generation", None)
+    if gen is None:
+        return
+    for t in trials:
+        gen(study, study._storage.get_trial(t._trial_id))
+
+
 def _requeue_interrupted(study) -> int:
     """Trials left RUNNING by an interrupted process: marked failed and proposed again."""
     from optuna.trial import TrialState
