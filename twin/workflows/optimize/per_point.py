@@ -87,6 +87,7 @@ def run_per_point(spec, out: Path, summary, trials: int, workers, scheduler, res
 
 
 def _write_report(out: Path, spec, keys, rows, found, evals, end: float, hardware: dict) -> Path:
+    from .report import _val                  # (the report module draws with matplotlib: imported here)
     names = list(evals)
     per = {n: e.per_point(end) for n, e in evals.items()}
     obj, bound = spec.objective, spec.t_start_max
@@ -132,7 +133,7 @@ def _write_report(out: Path, spec, keys, rows, found, evals, end: float, hardwar
               "|---|" + "---|" * len(keys)]
     for p in spec.points:
         note = "" if found[p] else " (nothing within the bound: the single setting)"
-        lines.append(f"| {p}{note} | " + " | ".join(_cell(rows[p][k]) for k in keys) + " |")
+        lines.append(f"| {p}{note} | " + " | ".join(_val(rows[p][k]) for k in keys) + " |")
     hw = "".join(f" --set {k}={v!r}" for k, v in hardware.items())       # exact: the run reproduces the table
     lines += ["", f"Each point's own search: `{FOLDER}/<point>/report.md`. Use the map with the hardware it was "
               f"searched for: `hevtwin run SCENARIO --set {ecu_map.MAP_KEY}={_shown(out / MAP_FILE)}{hw}`."]
@@ -143,12 +144,3 @@ def _shown(path: Path) -> str:
     """A path as a report shows it: from the working directory when it lies below it."""
     rel = os.path.relpath(Path(path).resolve(), Path.cwd())
     return str(path) if rel.startswith("..") else rel
-
-
-def _cell(v) -> str:
-    if isinstance(v, bool):
-        return "on" if v else "off"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-

@@ -25,6 +25,8 @@ from twin import outdir
 from twin.workflows.runs.factors import Factor, fail, parse_factors, positive_int
 from twin.workflows.runs.table import output_value
 
+from .trials import OPTIMUM
+
 SECTION, KNOWN, FOLDER = "robustness", ("draws", "seed"), "robustness"
 
 
@@ -70,7 +72,8 @@ def evaluate(spec, rs: RobustnessSpec, out: Path, items, evaluator_cls, **kw) ->
     ev = evaluator_cls(rspec, folder, **kw)
     end = float(spec.base["simulation.end_time_s"])
     result = {}
-    n = max(1, len(rspec.draw_values()))
+    draws = rspec.draw_values()
+    n = max(1, len(draws))
     for (name, _, _), e in zip(items, ev.evaluate(items)):
         vals = [(output_value(row, spec.objective, end)[0], output_value(row, "t_start", end)[0])
                 for row in e.rows]                                            # point-major, then draw
@@ -78,7 +81,7 @@ def evaluate(spec, rs: RobustnessSpec, out: Path, items, evaluator_cls, **kw) ->
         dj = [max(vals[p * n + d][0] for p in range(len(spec.points))) for d in range(n)]
         dt = [max(vals[p * n + d][1] for p in range(len(spec.points))) for d in range(n)]
         result[name] = SettingSpread(dj, dt, pts[int(np.nanargmax([v[0] for v in vals]))],
-                                     pts[int(np.nanargmax([v[1] for v in vals]))], rspec.draw_values())
+                                     pts[int(np.nanargmax([v[1] for v in vals]))], draws)
     return result
 
 
@@ -102,16 +105,15 @@ def add_section(doc, spec, rs: RobustnessSpec, spreads: dict[str, SettingSpread]
     doc.table(["setting", "nominal worst j / t_start", "worst j over draws (point)", "90th percentile j",
                "range of the per-draw worst j", "worst t_start (point)",
                "draws with every start ≤ " + (f"{bound:g} s" if bound else "end")], rows)
-    if "optimum" in spreads:
-        o = spreads["optimum"]
-        others = {n: s for n, s in spreads.items() if n != "optimum"}
-        worse = [n for n, s in others.items() if np.nanmax(s.draw_j) < np.nanmax(o.draw_j)]
+    if OPTIMUM in spreads:
+        o = spreads[OPTIMUM]
+        smoother = [n for n, s in spreads.items() if n != OPTIMUM and np.nanmax(s.draw_j) < np.nanmax(o.draw_j)]
         doc.p(f"Over the draws the optimum's worst j_max is {fmt(float(np.nanmax(o.draw_j)))}, at point "
               f"{o.worst_j_point}; its slowest start {float(np.nanmax(o.draw_t)):.3f} s at point {o.worst_t_point}"
               + (f", and every start stays within {bound:g} s in {o.within(bound)} of {len(o.draw_t)} draws"
                  if bound else "") + ". "
-              + (("Smoother than it in the worst case over the draws: " + ", ".join(f"**{n}**" for n in worse) + ".")
-                 if worse else "No compared setting is smoother in the worst case over the draws."))
+              + (("Smoother than it in the worst case over the draws: " + ", ".join(f"**{n}**" for n in smoother) + ".")
+                 if smoother else "No compared setting is smoother in the worst case over the draws."))
         late = [(t, c) for t, c in zip(o.draw_t, o.conditions) if bound is not None and t > bound]
         if late:
             said = [f"{t:.3f} s at " + ", ".join(f"`{k}` = {_v(v)}" for k, v in c.items()) for t, c in late]
