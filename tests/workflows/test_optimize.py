@@ -336,3 +336,16 @@ def test_nsga2_puts_the_seeded_trials_in_its_first_generation(tmp_path):
     gens = [t.system_attrs.get(key) for t in study.trials]
     assert gens[:2] == [0, 0] and "fixed_params" in study.trials[0].system_attrs      # the two seeds
     assert gens == [0] * 8 + [1] * 8
+
+
+def test_resuming_a_finished_search_keeps_every_row_of_its_table(tmp_path):
+    """--resume on a finished search simulates nothing and rewrites results.csv with the same rows
+    (it used to keep only the comparison's)."""
+    spec = write(tmp_path, SPEC.replace("trials = 60", "trials = 16"))
+    out = tmp_path / "out"
+    run_optimize(spec, out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    before = (out / "results.csv").read_text()
+    again = run_optimize(spec, out=out, workers=1, evaluator=BOWL, resume=True, progress=io.StringIO())
+    assert again.executed == 0 and again.new_trials == 0
+    assert (out / "results.csv").read_text() == before
+    assert len(read_table(out / "results.csv")) == 16 * 2 + 3 * 2      # trials x points + 3 compared settings

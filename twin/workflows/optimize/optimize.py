@@ -69,7 +69,7 @@ from .per_point import OUT_NAMES as per_point_names
 from .per_point import run_per_point
 from .search import (_distribution, _finished, _requeue_interrupted, make_study, place_in_generation, seed,  # noqa: F401
                      seed_params, tell)                                            # (seed_params: public)
-from .trials import BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, STORAGE, TRIALS_TABLE, choose_optimum
+from .trials import BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, STORAGE, TRIALS_TABLE, choose_optimum, completed
 
 SPEC_KEYS = ("name", "title", "description", "base", "fixed", "points", "mode", "objective", "t_start_max", "trials",
              "batch", "sampler", "seed", "variables", "uncertain", "robust", "compare", "per_point_trials",
@@ -333,6 +333,8 @@ def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, sto
     todo = max(spec.trials - _finished(study), 0)
     bar = Progress(todo * spec.runs_per_trial + len(spec.compare) * spec.runs_per_trial, progress)
     ev = Evaluator(spec, out, workers, scheduler, resume, evaluator, progress, bar)
+    if resume:                 # the finished trials' rows stay in the table the evaluator rewrites
+        ev.evaluate([("trial", t.number, dict(t.params)) for t in completed(study)])
     new = 0
     while (left := spec.trials - _finished(study)) > 0:
         batch_trials = [study.ask({f.key: _distribution(f) for f in spec.variables})
