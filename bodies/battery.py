@@ -117,6 +117,40 @@ def _curve(axis_vals, values, axis_field, field) -> tuple:
     return ax, vals
 
 
+GAS_CONSTANT_J_MOLK = 8.314462618
+
+
+def plating_charge_derate(temperature_C: float, activation_energy_J_mol: float, knee_C: float,
+                          knee_value: float, cutoff_C: float) -> float:
+    """Charge-current factor below the knee temperature: the plating-limited current follows the
+    anode's Arrhenius kinetics, knee_value·exp(−Ea/R·(1/T − 1/T_knee)) (T in K); 0 at or below
+    cutoff_C, knee_value at and above knee_C."""
+    if temperature_C <= cutoff_C:
+        return 0.0
+    if temperature_C >= knee_C:
+        return knee_value
+    inv = 1.0 / (temperature_C + 273.15) - 1.0 / (knee_C + 273.15)
+    return knee_value * math.exp(-activation_energy_J_mol / GAS_CONSTANT_J_MOLK * inv)
+
+
+def _charge_curve(lim: dict) -> tuple:
+    """The charge derating over temperature as (axis, factors) for the tables' linear
+    interpolation: the warm table from its knee up, and below it :func:`plating_charge_derate`
+    sampled every 1 K from the cutoff (factor 0) to the knee."""
+    ax, vals = _curve(_get(lim, "charge_derate_temperature_C", "limits."), _get(lim, "derate_charge", "limits."),
+                      "limits.charge_derate_temperature_C", "limits.derate_charge")
+    ea = 1e3 * _number(_get(lim, "charge_activation_energy_kJ_mol", "limits."),
+                       "limits.charge_activation_energy_kJ_mol", lo=0.0, hi=200.0)
+    cutoff = _number(_get(lim, "charge_cutoff_C", "limits."), "limits.charge_cutoff_C", lo=-60.0)
+    knee = float(ax[0])
+    if not cutoff < knee:
+        raise ValueError("battery: field 'limits.charge_cutoff_C' must lie below the first "
+                         "'limits.charge_derate_temperature_C'")
+    cold = [float(t) for t in np.arange(cutoff, knee, 1.0)]
+    return (np.concatenate([cold, np.asarray(ax, float)]),
+            [plating_charge_derate(t, ea, knee, vals[0], cutoff) for t in cold] + list(vals))
+
+
 # --------------------------------------------------------------------------------------
 # Battery
 # --------------------------------------------------------------------------------------
@@ -153,8 +187,7 @@ class Battery:
         self.U_max_V = n * _number(_get(lim, "cell_voltage_max_V", "limits."), "limits.cell_voltage_max_V", positive=True)
         if self.U_max_V <= self.U_min_V:
             raise ValueError("battery: field 'limits.cell_voltage_max_V' must exceed 'limits.cell_voltage_min_V'")
-        self._derate_T_chg = _curve(_get(lim, "derate_temperature_C", "limits."), _get(lim, "derate_charge", "limits."),
-                                "limits.derate_temperature_C", "limits.derate_charge")
+        self._derate_T_chg = _charge_curve(lim)
         self._derate_T_dis = _curve(lim["derate_temperature_C"], _get(lim, "derate_discharge", "limits."),
                                     "limits.derate_temperature_C", "limits.derate_discharge")
         self._derate_S_chg = _curve(_get(lim, "derate_soc_pct", "limits."), _get(lim, "derate_soc_charge", "limits."),

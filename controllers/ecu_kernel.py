@@ -139,6 +139,23 @@ def _limit_search(P, p1, p2, wn1, wn2, u, chg, dis):
     return 0, o[0], o[1], active
 
 
+def _mg1_available(P, w1, u, chg, dis, m1):
+    """MG1's cranking torque available at this sample [N·m]: its envelope m1, or less where the
+    per-motor battery rule holds MG1's own electrical power to the battery's limits (the torque
+    the rule leaves it at speed w1). The speed feedback's anti-windup caps against this: the
+    battery's limit saturates MG1 as surely as its envelope does."""
+    if P[P_PER_MOTOR] == 0.0 or not (math.isfinite(w1) and math.isfinite(chg) and math.isfinite(dis)) \
+            or chg < 0.0 or dis < 0.0:
+        return m1
+    we1, psi1, tm1, id1, f1 = _bus.motor_ctx(P, _bus.MG1, w1, u)
+    if not f1:
+        return m1
+    c = np.empty(5)
+    c[0], c[1], c[2], c[3], c[4] = w1, we1, psi1, id1, tm1
+    k1 = P[_bus.MG1 + _bus.CTX_SIZE:_bus.MG1 + _bus.MOTOR_SIZE].copy()
+    return abs(_plk.one_motor(1, m1, c, k1, c, k1, u, chg, dis, 1.0)[0])
+
+
 def _failed(err):
     return err, 0, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 0
 
@@ -196,7 +213,7 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
             x = t - W[S_START_CRANK]
             alpha_des = bc.scurve_alpha(x, P[P_SA], P[P_SB], P[P_SC])
             if P[P_KW] > 0.0:                        # speed feedback on the S-curve's target
-                cap = bc.alpha_at_mg1_torque(m1, t_r_req, t_eng, a_wh, lv)
+                cap = bc.alpha_at_mg1_torque(_mg1_available(P, w1, u, chg, dis, m1), t_r_req, t_eng, a_wh, lv)
                 alpha_des = bc.crank_speed_feedback(alpha_des, bc.scurve_speed(x, P[P_SA], P[P_SB], P[P_SC]),
                                                     wf, P[P_KW], cap)
         elif stage == ECVT:
@@ -284,12 +301,13 @@ def initial_state(release_time_s: float, ring_demand_Nm: float) -> np.ndarray:
 
 
 def _build():
-    global _pymax, _pymin, derivative, engine_map, far_inside, _limit_search, _failed, sample
+    global _pymax, _pymin, derivative, engine_map, far_inside, _limit_search, _mg1_available, _failed, sample
     global _polynomial, _friction, _table
     import numba as _numba
     _jit = _numba.njit(cache=True)
     _polynomial, _friction, _table = _jit(_polynomial), _jit(_friction), _jit(_table)
     _pymax, _pymin, derivative, _failed = _jit(_pymax), _jit(_pymin), _jit(derivative), _jit(_failed)
+    _mg1_available = _jit(_mg1_available)
     engine_map, far_inside, _limit_search, sample = _jit(engine_map), _jit(far_inside), _jit(_limit_search), \
         _jit(sample)
 

@@ -80,7 +80,7 @@ def _solve(kind, b1, b2, d1, d2, m1, k1, m2, k2, u, lim, cmax, dmax,
     return x_ok, r_ok, pa, pb, pq1, pq2, n
 
 
-def _one(which, T, m1, k1, m2, k2, u, cmax, dmax, tol_W):
+def one_motor(which, T, m1, k1, m2, k2, u, cmax, dmax, tol_W):
     """limit_one_motor of controllers.power_limit for motor ``which`` (1/2): (T, P, limit, n)."""
     if which == 1:
         P = _power(T, m1, k1, u)
@@ -106,8 +106,8 @@ def limit(T1_cmd, T2_cmd, m1, k1, m2, k2, u, cmax, dmax, i1, i2, tol_W, per_moto
     out[13] = 1.0 if T1 != T1_cmd else 0.0
     out[14] = 1.0 if T2 != T2_cmd else 0.0
     if per_motor:
-        T1, P1, pm1, n1 = _one(1, T1, m1, k1, m2, k2, u, cmax, dmax, tol_W)
-        T2, P2, pm2, n2 = _one(2, T2, m1, k1, m2, k2, u, cmax, dmax, tol_W)
+        T1, P1, pm1, n1 = one_motor(1, T1, m1, k1, m2, k2, u, cmax, dmax, tol_W)
+        T2, P2, pm2, n2 = one_motor(2, T2, m1, k1, m2, k2, u, cmax, dmax, tol_W)
         out[11], out[12] = pm1, pm2
     else:
         P1, P2 = _power(T1, m1, k1, u), _power(T2, m2, k2, u)
@@ -166,8 +166,8 @@ def limit(T1_cmd, T2_cmd, m1, k1, m2, k2, u, cmax, dmax, i1, i2, tol_W, per_moto
             evals += n
     T1, T2, P1, P2 = pa, pb, pq1, pq2
     if per_motor:                 # _finish: the net rule's shift may push one motor past its own limit
-        T1, P1, _, n1 = _one(1, T1, m1, k1, m2, k2, u, cmax, dmax, 1.0)
-        T2, P2, _, n2 = _one(2, T2, m1, k1, m2, k2, u, cmax, dmax, 1.0)
+        T1, P1, _, n1 = one_motor(1, T1, m1, k1, m2, k2, u, cmax, dmax, 1.0)
+        T2, P2, _, n2 = one_motor(2, T2, m1, k1, m2, k2, u, cmax, dmax, 1.0)
         evals += n1 + n2
     out[0], out[1], out[2], out[3] = T1, T2, P1, P2
     out[6], out[7], out[9] = s, scale, evals
@@ -175,14 +175,14 @@ def limit(T1_cmd, T2_cmd, m1, k1, m2, k2, u, cmax, dmax, i1, i2, tol_W, per_moto
 
 
 def _build():
-    global _power, _viol, _eval, _solve, _one, limit
+    global _power, _viol, _eval, _solve, one_motor, limit
     import numba as _numba
     _jit = _numba.njit(cache=True)
     _power = _jit(_power)
     _viol = _jit(_viol)
     _eval = _jit(_eval)
     _solve = _jit(_solve)
-    _one = _jit(_one)
+    one_motor = _jit(one_motor)
     limit = _numba.njit("float64[:](float64, float64, float64[:], float64[:], float64[:], float64[:], "
                         "float64, float64, float64, float64, float64, float64, boolean)", cache=True)(limit)
 

@@ -206,30 +206,21 @@ def test_retries_that_fail_too_end_in_one_named_error(monkeypatch):
     assert calls == [(True, 1e-5), (False, 1e-5)]
 
 
-#: a sensitivity run (Sobol' N = 1024) whose release step fails with modified and full Newton at
-#: h = 5e-4 s and with full Newton at 2.5e-4 s, and converges with modified Newton at 2.5e-4 s
-HARD_I = {"engine.coolant_temp_C": 60.539604779332876, "engine.ert_ratio": 0.6305949993431568,
-          "engine.initial_crank_angle_deg": 87.34818144701421, "engine.manifold_pressure_kPa": 83.50044924020767,
-          "engine.ivc_deg": 57.63201154768467, "control.scurve_a": 189.9528944438275,
-          "control.scurve_b": 308.81752553395927, "control.scurve_c": 0.2462088227737695,
-          "battery.temperature_C": 13.786268043331802, "battery.soc_pct": 59.2984102666378,
-          "battery.discharge_limit_kW": 50.529312430880964, "battery.charge_limit_kW": 44.185095615684986,
-          "motors.mg1_torque_ratio": 1.3767276257276535, "motors.mg2_torque_ratio": 0.9818681931123137,
-          "control.torque_rate_limit_Nm_s": 10000, "control.compensation": True, "operating_point.name": "I"}
-
-
-#: one that fails every retry down to full Newton at 2.5e-4 s and converges at a quarter step
-HARD_G = {"engine.coolant_temp_C": 84.65431885793805, "engine.ert_ratio": 0.8099641099572181,
-          "engine.initial_crank_angle_deg": 155.53443408571184, "engine.manifold_pressure_kPa": 75.86989990528673,
-          "engine.ivc_deg": 71.6218126937747, "control.scurve_a": 89.9692055093573,
-          "control.scurve_b": 101.6983647365123, "control.scurve_c": 0.20042963647283613,
-          "battery.temperature_C": -6.227950723841786, "battery.soc_pct": 40.52055187523365,
-          "battery.discharge_limit_kW": 43.165701259858906, "battery.charge_limit_kW": 33.83131630718708,
-          "motors.mg1_torque_ratio": 0.532861793693155, "motors.mg2_torque_ratio": 0.9921974023804068,
+#: a sensitivity run (Sobol' N = 1024, point G) whose release step (t = 0.1625 s) fails with
+#: modified and full Newton at h = 5e-4 s and with full Newton at 2.5e-4 s, and converges with
+#: modified Newton at 2.5e-4 s (found again on the ninth-pass fit: the model decides which
+#: designs are hard)
+HARD_G = {"engine.coolant_temp_C": 77.97506151720881, "engine.ert_ratio": 1.0717200964689253,
+          "engine.initial_crank_angle_deg": 75.04144339356571, "engine.manifold_pressure_kPa": 85.8694450641051,
+          "engine.ivc_deg": 70.40326306596398, "control.scurve_a": 9.584614816840862,
+          "control.scurve_b": 77.67638643272221, "control.scurve_c": 0.12358485646545887,
+          "battery.temperature_C": 20.215437971055508, "battery.soc_pct": 36.96924649178982,
+          "battery.discharge_limit_kW": 66.74633740447462, "battery.charge_limit_kW": 30.615726113319397,
+          "motors.mg1_torque_ratio": 0.8497183253988623, "motors.mg2_torque_ratio": 0.862120491079986,
           "control.torque_rate_limit_Nm_s": "none", "control.compensation": True, "operating_point.name": "G"}
 
 
-@pytest.mark.parametrize("case, fix", [(HARD_I, {"solver.step_s": 2.5e-4}), (HARD_G, {"solver.step_s": 1.25e-4})])
+@pytest.mark.parametrize("case, fix", [(HARD_G, {"solver.step_s": 2.5e-4})])
 def test_a_hard_release_is_rescued_by_a_smaller_step(case, fix):
     res = api.run("scenarios/baseline.toml", case)
     assert res.metrics["solver_retry"]["with"] == fix

@@ -6,7 +6,7 @@ import pytest
 from scipy.integrate import quad
 
 from bodies import datafile
-from bodies.battery import Battery, bilinear
+from bodies.battery import Battery, bilinear, plating_charge_derate
 from bodies.pmsm import PMSM
 
 pytestmark = pytest.mark.reference     # also run under the interpreted switch (test_interpreted_path.py)
@@ -43,6 +43,30 @@ def test_cold_limits_come_from_resistance_and_plating_derate():
     U, I = b.terminal(d)
     assert U == pytest.approx(b.U_min_V, rel=1e-9)
     assert c < 0.5 * ANCHOR[0]                                         # plating protection
+
+
+def test_plating_derate_is_arrhenius_below_the_knee():
+    """The charge-current factor below the knee: ratio between two cold temperatures is the
+    Arrhenius factor, continuous at the knee, zero at the cutoff, falling with colder cells."""
+    ea, R = 27e3, 8.314462618
+    f = [plating_charge_derate(t, ea, 20.0, 1.0, -30.0) for t in (-10.0, 0.0)]
+    assert f[0] / f[1] == pytest.approx(math.exp(-ea / R * (1 / 263.15 - 1 / 273.15)), rel=1e-12)
+    assert plating_charge_derate(20.0 - 1e-9, ea, 20.0, 1.0, -30.0) == pytest.approx(1.0, abs=1e-9)
+    assert plating_charge_derate(-30.0, ea, 20.0, 1.0, -30.0) == 0.0
+    grid = [plating_charge_derate(t, ea, 20.0, 1.0, -30.0) for t in np.arange(-29.0, 20.0, 1.0)]
+    assert all(b > a for a, b in zip(grid, grid[1:]))
+
+
+def test_cold_charge_limit_falls_with_the_activation_energy():
+    """The battery's charge limit at -10 °C follows the data's activation energy (its current is
+    the plating-limited one): higher Ea, lower limit; the warm side (>= the knee) is untouched."""
+    def limits(ea, temp):
+        d = datafile.load("battery")
+        d["limits"]["charge_activation_energy_kJ_mol"] = ea
+        return Battery(d, soc_pct=35.0, temperature_C=temp).current_limits_A()[0]
+    i20, i30 = limits(20.0, -10.0), limits(30.0, -10.0)
+    assert i30 / i20 == pytest.approx(math.exp(-10e3 / 8.314462618 * (1 / 263.15 - 1 / 293.15)), rel=1e-3)
+    assert limits(20.0, 30.0) == limits(60.0, 30.0)
 
 
 def test_limits_respect_voltage_and_current_bounds():
@@ -158,6 +182,8 @@ def test_bad_state_names_the_field(kw, field):
     (("tables", "ocv_cell_V"), [[3.6] * 13] * 9, "tables.ocv_cell_V"),
     (("limits", "derate_charge"), [1.0] * 3, "limits.derate_charge"),
     (("limits", "reference_discharge_kW"), 1e6, "limits.reference_discharge_kW"),
+    (("limits", "charge_cutoff_C"), 25.0, "limits.charge_cutoff_C"),
+    (("limits", "charge_activation_energy_kJ_mol"), float("nan"), "limits.charge_activation_energy_kJ_mol"),
 ])
 def test_bad_data_names_the_field(path, value, field):
     d = datafile.load("battery")

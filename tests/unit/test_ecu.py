@@ -85,3 +85,43 @@ def test_far_inside_screen_is_conservative():
     assert not far_inside(-40e3, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
     # no measured power: never skipped
     assert not far_inside(math.nan, (50.0, 100.0), (200.0, 150.0), (49.0, 99.0), (199.0, 150.0))
+
+
+def _feedback_ecu(limits):
+    cfg = EcuConfig(sample_time_s=1e-3, ring_demand_Nm=30.0, compensation=False, scurve_a_1_s=100.0,
+                    scurve_b_rad_s2=400.0, scurve_c_s=0.193, torque_rate_limit_Nm_s=None, release_time_s=0.0,
+                    brake_apply_pressure_Pa=1e6, brake_open_pressure_Pa=1e5, ignition_speed_rad_s=105.0,
+                    ecvt_engine_speed_rad_s=126.0, ecvt_speed_gain_1_s=8.0, ecvt_alpha_max_rad_s2=400.0,
+                    engine_demand_Nm=40.0, engine_lag_s=0.08, derivative_filter_s=0.005,
+                    limit_rule="per_motor", crank_speed_gain_1_s=15.0)
+    friction = {"kind": "polynomial", "coefficients": (20.0, 0.0, 0.0), "band_rad_s": 1.0}
+    return ECU(cfg, LV, friction, MG1, MG2, lambda: limits)
+
+
+def test_mg1_available_torque_is_what_the_charge_limit_leaves():
+    """Per-motor rule: the torque MG1 may still give at its speed is where its own electrical
+    power meets the charge limit; far from the limit (or under the net rule) it is the envelope."""
+    w1 = -340.0
+    m1 = MG1.max_torque_Nm(w1, U)
+    P = _feedback_ecu((15e3, 78.8e3)).P
+    avail = ecu_kernel._mg1_available(P, w1, U, 15e3, 78.8e3, m1)
+    assert 0.0 < avail < m1
+    assert MG1.electrical_power_W(avail, w1, U) == pytest.approx(-15e3, abs=2.0)
+    assert ecu_kernel._mg1_available(P, w1, U, 200e3, 200e3, m1) == m1
+    assert ecu_kernel._mg1_available(make_ecu().P, w1, U, 15e3, 78.8e3, m1) == m1     # net rule
+
+
+def test_speed_feedback_does_not_wind_up_against_the_battery_limit():
+    """A stalled crank (w_e = 0) with MG1 held by a 15 kW charge limit: the speed feedback may not
+    raise the demanded acceleration past what the battery lets MG1 deliver; without a battery
+    limit the same stall raises it up to MG1's envelope."""
+    def demand(limits):
+        ecu = _feedback_ecu(limits)
+        out = None
+        for k in range(200):       # B1 open at once: cranking from t = 0, the crank held at rest
+            out = ecu.sample(k * 1e-3, 0.0, -340.0, 280.0, 18.0, 0.0, U)
+        return out["alpha_e_des"]
+    ff = bc.scurve_alpha(0.199, 100.0, 400.0, 0.193)
+    free, held = demand((200e3, 200e3)), demand((15e3, 78.8e3))
+    assert free > ff + 30.0                         # the feedback acts on a lagging crank
+    assert held == pytest.approx(ff, rel=1e-12)     # ... and not while the battery holds MG1
