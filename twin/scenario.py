@@ -282,6 +282,17 @@ class Scenario:
             node[last] = value
         return data
 
+    def nominal(self, key: str) -> Any:
+        """The value a run of this scenario uses for ``key``: a scenario key's value, or a data
+        path's (data.<component>.<key>) after the calibration and this scenario's overrides."""
+        if not key.startswith("data."):
+            return self[key]
+        _, comp, *path = key.split(".")
+        node: Any = self.component(comp)
+        for part in path:
+            node = node[part]
+        return node
+
     def explicit(self) -> dict[str, Any]:
         """Resolved values (engine-model defaults made concrete), with absent optional keys left out."""
         return {k: self[k] for k, v in self.values.items() if v is not OPTIONAL}

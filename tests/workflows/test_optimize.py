@@ -349,3 +349,32 @@ def test_resuming_a_finished_search_keeps_every_row_of_its_table(tmp_path):
     assert again.executed == 0 and again.new_trials == 0
     assert (out / "results.csv").read_text() == before
     assert len(read_table(out / "results.csv")) == 16 * 2 + 3 * 2      # trials x points + 3 compared settings
+
+
+def test_a_scale_factor_scatters_about_the_value_the_runs_use(tmp_path):
+    """{ scale = [0.9, 1.1] } on a data path multiplies the value a run would use (here the fitted
+    damper stop angle of scenarios/data/calibration.toml), so the spread follows a refit."""
+    from twin import api
+    key = "data.driveline.tds.stop_angle_deg"
+    nominal = api.load_scenario(ROOT / "scenarios" / "baseline.toml").nominal(key)
+    spec = write(tmp_path, SPEC + textwrap.dedent(f"""
+        [robustness]
+        draws = 6
+        "{key}" = {{ scale = [0.9, 1.1] }}
+        """))
+    out = tmp_path / "out"
+    run_optimize(spec, out=out, workers=1, evaluator=BOWL, progress=io.StringIO())
+    drawn = sorted({json.loads(r["overrides"])[key] for r in read_table(out / "robustness" / "results.csv")})
+    assert len(drawn) == 6
+    assert 0.9 * nominal <= drawn[0] < nominal < drawn[-1] <= 1.1 * nominal
+    assert "× 0.9 … 1.1 of nominal" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("entry, message", [
+    ('"control.scurve_a" = { scale = [0.0, 1.1] }', "needs lo > 0"),
+    ('"control.scurve_a" = { scale = [0.9, 1.1], offset = [-1, 1] }', "exactly one of"),
+])
+def test_a_bad_scale_factor_is_named(tmp_path, entry, message):
+    spec = write(tmp_path, SPEC + f"\n[robustness]\n{entry}\n")
+    with pytest.raises(ScenarioError, match=message):
+        load_spec(spec)

@@ -90,4 +90,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from twin.workflows.figures import run_script
+    raise SystemExit(run_script("case_signals", main))

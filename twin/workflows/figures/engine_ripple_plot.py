@@ -63,4 +63,6 @@ def plot_ripple(path_png: str, speeds_rpm=(200.0, 800.0)) -> str:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    print(plot_ripple(sys.argv[1] if len(sys.argv) > 1 else "ripple.png"))
+    from twin.workflows.figures import run_script
+    sys.exit(run_script("engine_ripple_plot", lambda: print(plot_ripple(sys.argv[1] if len(sys.argv) > 1
+                                                                       else "ripple.png")) or 0))

@@ -46,9 +46,11 @@ def plot(out: str | Path, overrides: dict | None = None) -> dict:
     import matplotlib.pyplot as plt
     r, ref = compare(overrides)
     s = ref.series
-    # a start request acts at the next ECU sample after the communication point, so the FMU's
-    # sequence runs one sample behind `hevtwin run`: compare with that shift taken out
-    shift = float(r["time"][np.argmax(r["stage"] >= 2)]) - ref.metrics["t_release"]
+    # a request at communication point t acts at the ECU sample at t, which the FMU shows at the
+    # first communication point after it: the release's shift on the ECU grid is taken out (0 when
+    # the request comes at the run's release time, as here; tests/workflows/test_fmu.py)
+    ts = float(ref.scenario["control.sample_time_s"])
+    shift = ts * np.floor((float(r["time"][np.argmax(r["stage"] >= 2)]) - ref.metrics["t_release"]) / ts + 1e-6)
     t_run = s["t_s"] + shift
     fig, axes = plt.subplots(len(TRACES), 1, figsize=(9, 9), sharex=True)
     dev = {}
@@ -84,4 +86,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from twin.workflows.figures import run_script
+    raise SystemExit(run_script("fmu_vs_run", main))

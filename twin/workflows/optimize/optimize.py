@@ -106,7 +106,7 @@ class OptimizeSpec:
     statistic: str = "worst"                # over the [uncertain] draws: "worst" or "p90"
 
     def draw_values(self) -> list[dict[str, Any]]:
-        """The uncertain factors' draws (Latin hypercube, fixed seed): offsets or values; [{}] if none."""
+        """The uncertain factors' draws (Latin hypercube, fixed seed): offsets, scales or values; [{}] if none."""
         if not self.uncertain:
             return [{}]
         from scipy.stats import qmc
@@ -151,8 +151,8 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
     for f in uncertain:
         if f.offset and f.key not in var_keys and f.key not in base.values:
             fail(path, f"uncertain.{f.key}: an offset needs the key among the variables or in the base")
-        if not f.offset and f.key in var_keys:
-            fail(path, f"uncertain.{f.key}: a decision variable can only be scattered by an offset")
+        if not (f.offset or f.scale) and f.key in var_keys:
+            fail(path, f"uncertain.{f.key}: a decision variable can only be scattered by an offset or a scale")
     rb = section(path, tree, "robust", ("draws", "seed", "statistic"))
     statistic = rb.get("statistic", "worst")
     if statistic not in STATISTICS:
@@ -226,10 +226,9 @@ def settings_runs(spec: OptimizeSpec, label: str, value: Any, settings: dict[str
         for draw in spec.draw_values():
             varied = dict(settings)
             for f in spec.uncertain:
-                if f.offset:
-                    varied[f.key] = float(varied.get(f.key, spec.base[f.key])) + draw[f.key]
-                else:
-                    varied[f.key] = draw[f.key]
+                nominal = varied[f.key] if f.key in varied else (
+                    spec.base.nominal(f.key) if f.offset or f.scale else None)
+                varied[f.key] = f.applied(draw[f.key], nominal)
             varied[POINT_KEY] = point
             runs.append(make_run(start + len(runs), label, "settings", value, point, spec.base, varied, spec.fixed))
     return runs

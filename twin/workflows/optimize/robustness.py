@@ -6,6 +6,7 @@
     "battery.temperature_C" = [-10, 55]            # an absolute value over a range
     "engine.coolant_temp_C" = { values = [25, 85] }
     "engine.initial_crank_angle_deg" = { offset = [-10, 10] }   # a scatter about each setting's own value
+    "data.driveline.tds.stop_angle_deg" = { scale = [0.9, 1.1] } # +-10 % of the value the runs use
 
 After the search, the optimum and every [compare] setting are run at every point and draw (into
 ``DIR/robustness/``), and the report gets a table: each setting's nominal worst case against its

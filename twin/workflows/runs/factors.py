@@ -6,6 +6,7 @@ A factor is written under a table of its spec (keys quoted, they hold dots)::
     "control.scurve_a" = { range = [5, 300], log = true }         # a range, log-uniform
     "control.compensation" = { values = [false, true] }           # a discrete factor
     "engine.initial_crank_angle_deg" = { offset = [-15, 15] }     # (uncertain factors) added to the setting
+    "data.driveline.tds.stop_angle_deg" = { scale = [0.9, 1.1] }  # (uncertain factors) times the nominal value
 
 A unit coordinate u in [0, 1] maps to a value: lo + u (hi - lo) (log: geometric), or the
 value list's entry floor(u k) (u = 1 is the last one).
@@ -21,7 +22,7 @@ from typing import Any
 from twin.errors import ScenarioError
 from twin.scenario import Scenario, _flatten, read_toml, validate_key
 
-FACTOR_FIELDS = ("range", "log", "values", "offset")
+FACTOR_FIELDS = ("range", "log", "values", "offset", "scale")
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,7 @@ class Factor:
     log: bool = False
     values: tuple | None = None
     offset: bool = False          # lo..hi is added to another value (an uncertain scatter)
+    scale: bool = False           # lo..hi multiplies the key's nominal value (Scenario.nominal)
 
     @property
     def discrete(self) -> bool:
@@ -50,7 +52,18 @@ class Factor:
         if self.values is not None:
             return "{" + ", ".join(_fmt(v) for v in self.values) + "}"
         text = f"{self.lo:g} … {self.hi:g}" + (" (log)" if self.log else "")
+        if self.scale:
+            return f"× {text} of nominal"
         return f"± offset {text}" if self.offset else text
+
+    def applied(self, draw: float, nominal: Any) -> Any:
+        """The value a drawn ``draw`` gives: added to the nominal value (offset), multiplying it
+        (scale), or the value itself."""
+        if self.offset:
+            return float(nominal) + draw
+        if self.scale:
+            return float(nominal) * draw
+        return draw
 
 
 def _fmt(v: Any) -> str:
@@ -112,12 +125,12 @@ def parse_factor(path: Path, where: str, key: str, v: Any, allow_offset: bool = 
     if bad:
         fail(path, f"{name}: unknown field '{bad[0]}' (known: {', '.join(FACTOR_FIELDS)}; "
                    "factor keys are quoted, e.g. \"engine.ivc_deg\" = [50, 150])")
-    kinds = [k for k in ("range", "values", "offset") if k in v]
+    kinds = [k for k in ("range", "values", "offset", "scale") if k in v]
     if len(kinds) != 1:
-        fail(path, f"{name}: give exactly one of range, values" + (", offset" if allow_offset else ""))
+        fail(path, f"{name}: give exactly one of range, values" + (", offset, scale" if allow_offset else ""))
     kind = kinds[0]
-    if kind == "offset" and not allow_offset:
-        fail(path, f"{name}: 'offset' is only for uncertain factors")
+    if kind in ("offset", "scale") and not allow_offset:
+        fail(path, f"{name}: '{kind}' is only for uncertain factors")
     log = v.get("log", False)
     if not isinstance(log, bool):
         fail(path, f"{name}.log: expected true or false")
@@ -132,14 +145,14 @@ def parse_factor(path: Path, where: str, key: str, v: Any, allow_offset: bool = 
     if not (isinstance(lohi, list) and len(lohi) == 2 and all(_number(x) for x in lohi) and lohi[0] < lohi[1]):
         fail(path, f"{name}.{kind}: expected [lo, hi], two numbers with lo < hi, got {lohi!r}")
     lo, hi = float(lohi[0]), float(lohi[1])
-    if log and lo <= 0:
-        fail(path, f"{name}.log: a log range needs lo > 0")
+    if (log or kind == "scale") and lo <= 0:
+        fail(path, f"{name}.{'log' if log else kind}: needs lo > 0")
     if kind == "range":
         _check(path, name, key, lo)
         _check(path, name, key, hi)
     else:
         _check(path, name, key, None)
-    return Factor(key, lo, hi, log, offset=kind == "offset")
+    return Factor(key, lo, hi, log, offset=kind == "offset", scale=kind == "scale")
 
 
 def _check(path: Path, name: str, key: str, value: Any) -> None:
