@@ -353,9 +353,10 @@ def test_resuming_a_finished_search_keeps_every_row_of_its_table(tmp_path):
 
 def test_a_scale_factor_scatters_about_the_value_the_runs_use(tmp_path):
     """{ scale = [0.9, 1.1] } on a data path multiplies the value a run would use (here the fitted
-    damper stop angle of scenarios/data/calibration.toml), so the spread follows a refit."""
+    damper stage-2 rate of scenarios/data/calibration.toml, a key that must stay > 0), so the
+    spread follows a refit."""
     from twin import api
-    key = "data.driveline.tds.stop_angle_deg"
+    key = "data.driveline.tds.stage2_stiffness_Nm_rad"
     nominal = api.load_scenario(ROOT / "scenarios" / "baseline.toml").nominal(key)
     spec = write(tmp_path, SPEC + textwrap.dedent(f"""
         [robustness]

@@ -161,7 +161,7 @@ def _check(path: Path, name: str, key: str, value: Any) -> None:
         if value is None:
             from twin.scenario import SCHEMA
             if key not in SCHEMA:
-                validate_key(key, 0.0)
+                validate_key(key, 1.0)          # only that the key exists (1.0 passes a "> 0" data key)
         else:
             validate_key(key, value)
     except ScenarioError as exc:
