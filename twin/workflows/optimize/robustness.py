@@ -117,9 +117,19 @@ def add_section(doc, spec, rs: RobustnessSpec, spreads: dict[str, SettingSpread]
                  if smoother else "No compared setting is smoother in the worst case over the draws."))
         late = [(t, c) for t, c in zip(o.draw_t, o.conditions) if bound is not None and t > bound]
         if late:
-            said = [f"{t:.3f} s at " + ", ".join(f"`{k}` = {_v(v)}" for k, v in c.items()) for t, c in late]
+            kind = {f.key: f for f in rs.factors}
+            said = [f"{t:.3f} s at " + ", ".join(_drawn(kind.get(k), k, v) for k, v in c.items()) for t, c in late]
             doc.p("The draws in which one of the optimum's starts breaks the bound (its slowest start; the "
                   "drawn conditions): " + "; ".join(said) + ".")
+
+
+def _drawn(f, key: str, v) -> str:
+    """A drawn condition as the report says it: `key` = value, × factor (a scale) or ± offset."""
+    if f is not None and f.scale:
+        return f"`{key}` × {_v(v)}"
+    if f is not None and f.offset:
+        return f"`{key}` {float(v):+.3g}"
+    return f"`{key}` = {_v(v)}"
 
 
 def _v(v) -> str:
