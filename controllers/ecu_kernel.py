@@ -103,6 +103,15 @@ def far_inside(p_meas, tn1, tn2, wn1, wn2, t1, t2, w1, w2, charge_max, discharge
     return p_meas + bound < 0.8 * discharge_max and p_meas - bound > -0.8 * charge_max
 
 
+def _motor_point(P, o, w, u):
+    """Motor ``o``'s operating point at speed w and bus voltage u for the limit search: (feasible,
+    context vector [w, w_e, psi, i_d env, T_max], its loss block from P)."""
+    we, psi, tm, idv, ok = _bus.motor_ctx(P, o, w, u)
+    m = np.empty(5)
+    m[0], m[1], m[2], m[3], m[4] = w, we, psi, idv, tm
+    return ok, m, P[o + _bus.CTX_SIZE:o + _bus.MOTOR_SIZE].copy()
+
+
 def _limit_search(P, p1, p2, wn1, wn2, u, chg, dis):
     """The battery limit at the predicted point through the compiled search (the motors' envelopes
     first): (error, T1, T2, active constraint as an index into LIMITED_BY)."""
@@ -110,18 +119,12 @@ def _limit_search(P, p1, p2, wn1, wn2, u, chg, dis):
             and math.isfinite(u) and math.isfinite(chg) and math.isfinite(dis)) \
             or chg < 0.0 or dis < 0.0 or u <= 0.0:
         return ERR_LIMIT_INPUT, 0.0, 0.0, 0
-    we1, psi1, tm1, id1, f1 = _bus.motor_ctx(P, _bus.MG1, wn1, u)
-    we2, psi2, tm2, id2, f2 = _bus.motor_ctx(P, _bus.MG2, wn2, u)
+    f1, m1, k1 = _motor_point(P, _bus.MG1, wn1, u)
+    f2, m2, k2 = _motor_point(P, _bus.MG2, wn2, u)
     if not f1:
         return ERR_MG1_SPEED, 0.0, 0.0, 0
     if not f2:
         return ERR_MG2_SPEED, 0.0, 0.0, 0
-    m1 = np.empty(5)
-    m1[0], m1[1], m1[2], m1[3], m1[4] = wn1, we1, psi1, id1, tm1
-    m2 = np.empty(5)
-    m2[0], m2[1], m2[2], m2[3], m2[4] = wn2, we2, psi2, id2, tm2
-    k1 = P[_bus.MG1 + _bus.CTX_SIZE:_bus.MG1 + _bus.MOTOR_SIZE].copy()
-    k2 = P[_bus.MG2 + _bus.CTX_SIZE:_bus.MG2 + _bus.MOTOR_SIZE].copy()
     o = _plk.limit(p1, p2, m1, k1, m2, k2, u, chg, dis, P[P_I1], P[P_I2], 1.0, P[P_PER_MOTOR] != 0.0)
     lim, pm1, pm2, env1, env2 = int(o[10]), int(o[11]), int(o[12]), o[13], o[14]
     if lim:                              # the first active constraint: battery, per motor, envelope
@@ -147,12 +150,9 @@ def _mg1_available(P, w1, u, chg, dis, m1):
     if P[P_PER_MOTOR] == 0.0 or not (math.isfinite(w1) and math.isfinite(chg) and math.isfinite(dis)) \
             or chg < 0.0 or dis < 0.0:
         return m1
-    we1, psi1, tm1, id1, f1 = _bus.motor_ctx(P, _bus.MG1, w1, u)
+    f1, c, k1 = _motor_point(P, _bus.MG1, w1, u)
     if not f1:
         return m1
-    c = np.empty(5)
-    c[0], c[1], c[2], c[3], c[4] = w1, we1, psi1, id1, tm1
-    k1 = P[_bus.MG1 + _bus.CTX_SIZE:_bus.MG1 + _bus.MOTOR_SIZE].copy()
     return abs(_plk.one_motor(1, m1, c, k1, c, k1, u, chg, dis, 1.0)[0])
 
 
@@ -301,13 +301,13 @@ def initial_state(release_time_s: float, ring_demand_Nm: float) -> np.ndarray:
 
 
 def _build():
-    global _pymax, _pymin, derivative, engine_map, far_inside, _limit_search, _mg1_available, _failed, sample
+    global _pymax, _pymin, derivative, engine_map, far_inside, _motor_point, _limit_search, _mg1_available, _failed, sample
     global _polynomial, _friction, _table
     import numba as _numba
     _jit = _numba.njit(cache=True)
     _polynomial, _friction, _table = _jit(_polynomial), _jit(_friction), _jit(_table)
     _pymax, _pymin, derivative, _failed = _jit(_pymax), _jit(_pymin), _jit(derivative), _jit(_failed)
-    _mg1_available = _jit(_mg1_available)
+    _motor_point, _mg1_available = _jit(_motor_point), _jit(_mg1_available)
     engine_map, far_inside, _limit_search, sample = _jit(engine_map), _jit(far_inside), _jit(_limit_search), \
         _jit(sample)
 
