@@ -57,11 +57,11 @@ def retry_settings(sc: Scenario) -> list[dict]:
     Newton (a fresh Jacobian every iteration: modified Newton's kept Jacobian can fail at the B1
     release's stick-slip switch), then half the step, then full Newton at half the step, then a
     quarter of the step -- each only while the step stays at or above the scenario's smallest
-    allowed ``solver.step_s``. Measured on the failures of a Sobol' design (N = 1024, 20,896
-    runs, 13 failed every earlier retry): at a hard release at point I (MG1 ratio 1.38,
-    compensation on) modified Newton at half the step converges where full Newton fails at both
-    steps; at point G (MG1 ratio 0.53, a stop position of 155°, a cold battery) only a quarter
-    of the step does."""
+    allowed ``solver.step_s``. Measured on the shipped sensitivity design (41,792 runs): 55
+    starts need full Newton, 40 half the step, 10 full Newton at half the step and 5 a quarter
+    of the step (tests/system/test_stepper.py holds one that needs half the step and one that
+    needs a quarter); at a hard release modified Newton at half the step can converge where full
+    Newton fails at both steps."""
     fixes = [{"solver.newton_modified": False}]
     half = sc["solver.step_s"] / 2
     if half >= SCHEMA["solver.step_s"].lo:

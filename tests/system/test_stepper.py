@@ -220,7 +220,20 @@ HARD_G = {"engine.coolant_temp_C": 77.97506151720881, "engine.ert_ratio": 1.0717
           "control.torque_rate_limit_Nm_s": "none", "control.compensation": True, "operating_point.name": "G"}
 
 
-@pytest.mark.parametrize("case, fix", [(HARD_G, {"solver.step_s": 2.5e-4})])
+#: one (Sobol' N = 2048 on the ninth-pass fit, point G, MG1 ratio 0.53, a stop position of 155°,
+#: a cold battery) that fails every retry down to full Newton at 2.5e-4 s and converges at a
+#: quarter step
+HARD_G4 = {"engine.coolant_temp_C": 84.65431885793805, "engine.ert_ratio": 1.3843648932874202,
+           "engine.initial_crank_angle_deg": 155.53443408571184, "engine.manifold_pressure_kPa": 75.86989990528673,
+           "engine.ivc_deg": 71.6218126937747, "control.scurve_a": 89.9692055093573,
+           "control.scurve_b": 101.6983647365123, "control.scurve_c": 0.20042963647283613,
+           "battery.temperature_C": -6.227950723841786, "battery.soc_pct": 40.52055187523365,
+           "battery.discharge_limit_kW": 43.165701259858906, "battery.charge_limit_kW": 33.83131630718708,
+           "motors.mg1_torque_ratio": 0.532861793693155, "motors.mg2_torque_ratio": 0.9921974023804068,
+           "control.torque_rate_limit_Nm_s": "none", "control.compensation": True, "operating_point.name": "G"}
+
+
+@pytest.mark.parametrize("case, fix", [(HARD_G, {"solver.step_s": 2.5e-4}), (HARD_G4, {"solver.step_s": 1.25e-4})])
 def test_a_hard_release_is_rescued_by_a_smaller_step(case, fix):
     res = api.run("scenarios/baseline.toml", case)
     assert res.metrics["solver_retry"]["with"] == fix

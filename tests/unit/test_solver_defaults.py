@@ -42,8 +42,8 @@ def _run(sc, **over):
 def test_default_settings_qualify_against_the_fine_reference(model):
     """The default step and Newton settings (tolerance 1e-6, Jacobian renewed at contractivity
     0.1) qualify against tune's fine reference (RK44 at 1e-5) with tune's tolerances: j_max 1 %,
-    jerk trace 5 %, engine speed 1 %, t_start one ECU sample (measured: crank-angle 0.20 / 0.71 /
-    0.31 % / 0, mean 0.01 / 0.10 / 0.00 % / 0)."""
+    jerk trace 5 %, engine speed 1 %, t_start one ECU sample (measured on the ninth-pass fit:
+    crank-angle 0.20 / 1.47 / 0.32 % / 0, mean 0.03 / 0.23 / 0.01 % / 0)."""
     sc = api.load_scenario(BASE, {"engine.model": model})
     base = base_setting(sc)
     e, _ = compare(run_once(sc, reference_setting(base)), run_once(sc, base))
