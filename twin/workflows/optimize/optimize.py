@@ -142,7 +142,7 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
         fail(path, f"t_start_max: expected a positive number of seconds, got {bound!r}")
     if mode == "constrained" and bound is None:
         fail(path, "t_start_max: the constrained mode needs the bound on the worst-case t_start")
-    sampler = tree.get("sampler", "tpe")      # docs/optimize/samplers.md: the best final front, seeds agree
+    sampler = tree.get("sampler", "tpe")      # docs/optimize/samplers.md: the best front
     if sampler not in SAMPLERS:
         fail(path, f"sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
     variables = parse_factors(path, tree, "variables")
