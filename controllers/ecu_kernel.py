@@ -106,7 +106,12 @@ def far_inside(p_meas, tn1, tn2, wn1, wn2, t1, t2, w1, w2, charge_max, discharge
 def _motor_point(P, o, w, u):
     """Motor ``o``'s operating point at speed w and bus voltage u for the limit search: (feasible,
     context vector [w, w_e, psi, i_d env, T_max], its loss block from P)."""
-    we, psi, tm, idv, ok = _bus.motor_ctx(P, o, w, u)
+    return _motor_vector(P, o, w, _bus.motor_ctx(P, o, w, u))
+
+
+def _motor_vector(P, o, w, ctx):
+    """:func:`_motor_point` from the motor's context ``ctx`` (bodies.dc_bus_kernel.motor_ctx) at w."""
+    we, psi, tm, idv, ok = ctx
     m = np.empty(5)
     m[0], m[1], m[2], m[3], m[4] = w, we, psi, idv, tm
     return ok, m, P[o + _bus.CTX_SIZE:o + _bus.MOTOR_SIZE].copy()
@@ -142,15 +147,16 @@ def _limit_search(P, p1, p2, wn1, wn2, u, chg, dis):
     return 0, o[0], o[1], active
 
 
-def _mg1_available(P, w1, u, chg, dis, m1):
+def _mg1_available(P, w1, ctx1, u, chg, dis):
     """MG1's cranking torque available at this sample [N·m]: its envelope m1, or less where the
     per-motor battery rule holds MG1's own electrical power to the battery's limits (the torque
-    the rule leaves it at speed w1). The speed feedback's anti-windup caps against this: the
-    battery's limit saturates MG1 as surely as its envelope does."""
+    the rule leaves it at speed w1; ``ctx1`` its context there). The speed feedback's anti-windup
+    caps against this: the battery's limit saturates MG1 as surely as its envelope does."""
+    m1 = ctx1[2]
     if P[P_PER_MOTOR] == 0.0 or not (math.isfinite(w1) and math.isfinite(chg) and math.isfinite(dis)) \
             or chg < 0.0 or dis < 0.0:
         return m1
-    f1, c, k1 = _motor_point(P, _bus.MG1, w1, u)
+    f1, c, k1 = _motor_vector(P, _bus.MG1, w1, ctx1)
     if not f1:
         return m1
     return abs(_plk.one_motor(1, m1, c, k1, c, k1, u, chg, dis, 1.0)[0])
@@ -196,7 +202,8 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
     lv = bc.Lever(P[P_I1], P[P_I2], P[P_I0], P[P_JEC], P[P_J1], P[P_J2])
     if not math.isfinite(u) or u <= 0.0:
         return _failed(ERR_VOLTAGE)
-    m1 = _bus.motor_ctx(P, _bus.MG1, w1, u)[2]       # the motors' envelopes at this sample
+    ctx1 = _bus.motor_ctx(P, _bus.MG1, w1, u)
+    m1 = ctx1[2]                                     # the motors' envelopes at this sample
     m2 = _bus.motor_ctx(P, _bus.MG2, w2, u)[2]
     if stage == EV:
         t1, t2 = bc.ev_torques(t_r_req, lv)
@@ -213,7 +220,7 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
             x = t - W[S_START_CRANK]
             alpha_des = bc.scurve_alpha(x, P[P_SA], P[P_SB], P[P_SC])
             if P[P_KW] > 0.0:                        # speed feedback on the S-curve's target
-                cap = bc.alpha_at_mg1_torque(_mg1_available(P, w1, u, chg, dis, m1), t_r_req, t_eng, a_wh, lv)
+                cap = bc.alpha_at_mg1_torque(_mg1_available(P, w1, ctx1, u, chg, dis), t_r_req, t_eng, a_wh, lv)
                 alpha_des = bc.crank_speed_feedback(alpha_des, bc.scurve_speed(x, P[P_SA], P[P_SB], P[P_SC]),
                                                     wf, P[P_KW], cap)
         elif stage == ECVT:
@@ -301,12 +308,14 @@ def initial_state(release_time_s: float, ring_demand_Nm: float) -> np.ndarray:
 
 
 def _build():
-    global _pymax, _pymin, derivative, engine_map, far_inside, _motor_point, _limit_search, _mg1_available, _failed, sample
+    global _pymax, _pymin, derivative, engine_map, far_inside, _motor_vector, _motor_point, _limit_search
+    global _mg1_available, _failed, sample
     global _polynomial, _friction, _table
     import numba as _numba
     _jit = _numba.njit(cache=True)
     _polynomial, _friction, _table = _jit(_polynomial), _jit(_friction), _jit(_table)
     _pymax, _pymin, derivative, _failed = _jit(_pymax), _jit(_pymin), _jit(derivative), _jit(_failed)
+    _motor_vector = _jit(_motor_vector)
     _motor_point, _mg1_available = _jit(_motor_point), _jit(_mg1_available)
     engine_map, far_inside, _limit_search, sample = _jit(engine_map), _jit(far_inside), _jit(_limit_search), \
         _jit(sample)

@@ -104,11 +104,16 @@ def test_mg1_available_torque_is_what_the_charge_limit_leaves():
     w1 = -340.0
     m1 = MG1.max_torque_Nm(w1, U)
     P = _feedback_ecu((15e3, 78.8e3)).P
-    avail = ecu_kernel._mg1_available(P, w1, U, 15e3, 78.8e3, m1)
+
+    def available(P, chg, dis):
+        ctx = ecu_kernel._bus.motor_ctx(P, ecu_kernel._bus.MG1, w1, U)
+        assert ctx[2] == m1                      # the context's envelope is the motor's
+        return ecu_kernel._mg1_available(P, w1, ctx, U, chg, dis)
+    avail = available(P, 15e3, 78.8e3)
     assert 0.0 < avail < m1
     assert MG1.electrical_power_W(avail, w1, U) == pytest.approx(-15e3, abs=2.0)
-    assert ecu_kernel._mg1_available(P, w1, U, 200e3, 200e3, m1) == m1
-    assert ecu_kernel._mg1_available(make_ecu().P, w1, U, 15e3, 78.8e3, m1) == m1     # net rule
+    assert available(P, 200e3, 200e3) == m1
+    assert available(make_ecu().P, 15e3, 78.8e3) == m1     # net rule
 
 
 def test_speed_feedback_does_not_wind_up_against_the_battery_limit():

@@ -62,7 +62,11 @@ def plot_ripple(path_png: str, speeds_rpm=(200.0, 800.0)) -> str:
     return path_png
 
 
+def main(argv: list[str]) -> int:
+    print(plot_ripple(argv[0] if argv else "ripple.png"))
+    return 0
+
+
 if __name__ == "__main__":  # pragma: no cover
     from twin.workflows.figures import run_script
-    sys.exit(run_script("engine_ripple_plot", lambda: print(plot_ripple(sys.argv[1] if len(sys.argv) > 1
-                                                                       else "ripple.png")) or 0))
+    sys.exit(run_script("engine_ripple_plot", lambda: main(sys.argv[1:])))

@@ -222,13 +222,15 @@ def run_values(row: dict[str, str], end_time_s: float, objective: str = "j_max")
 
 def settings_runs(spec: OptimizeSpec, label: str, value: Any, settings: dict[str, Any], start: int) -> list[Run]:
     runs = []
+    draws = spec.draw_values()
+    # what an offset or a scale acts on: the setting's own value, else the base's (a data value resolved once)
+    nominal = {f.key: settings[f.key] if f.key in settings else spec.base.nominal(f.key)
+               for f in spec.uncertain if f.offset or f.scale}
     for point in spec.points:
-        for draw in spec.draw_values():
+        for draw in draws:
             varied = dict(settings)
             for f in spec.uncertain:
-                nominal = varied[f.key] if f.key in varied else (
-                    spec.base.nominal(f.key) if f.offset or f.scale else None)
-                varied[f.key] = f.applied(draw[f.key], nominal)
+                varied[f.key] = f.applied(draw[f.key], nominal.get(f.key))
             varied[POINT_KEY] = point
             runs.append(make_run(start + len(runs), label, "settings", value, point, spec.base, varied, spec.fixed))
     return runs
