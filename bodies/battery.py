@@ -24,7 +24,8 @@ Conventions
   :func:`discharge_limit_W`, :func:`charge_limit_W`). The reference current
   limits are solved so that the study's anchor (52.3 kW charge / 78.8 kW
   discharge at 30 °C, 35 % SOC) is met exactly. A constructor override
-  replaces the map value.
+  replaces the map's current limit, not the voltage bounds: the override is
+  held to what the pack gives at U_min (charging: U_max).
 * ``terminal`` is physics only (it does not enforce the ECU limits): it
   refuses only powers above the deliverable maximum ``E_b²/(4·R_b)``.
 """
@@ -56,6 +57,7 @@ def linear(axis, values, x) -> float:
 
 
 charge_limit_W, discharge_limit_W = _kernel.PY["charge_limit_W"], _kernel.PY["discharge_limit_W"]
+_held_limits_W = _kernel.PY["held_limits_W"]
 
 
 def terminal_current_A(P_W, E_V, R_ohm):
@@ -294,7 +296,8 @@ class Battery:
 
     def power_limits_W(self):
         """(charge_max_W, discharge_max_W), positive magnitudes, at the present SOC/T;
-        a constructor override replaces the corresponding map value."""
+        a constructor override replaces the corresponding map value within the pack's voltage
+        bounds (``bodies.battery_kernel.held_limits_W``)."""
         key = (self._soc, self._temp)
         if key != getattr(self, "_lim_key", None) and getattr(self, "_k_point", None) is not None:
             self._e_r(*key)                 # the compiled point fills both caches
@@ -302,11 +305,13 @@ class Battery:
             c, d = self._lim_val
         else:
             c, d = self.map_power_limits_W()
-        if self.charge_limit_kW is not None:
-            c = 1e3 * self.charge_limit_kW
-        if self.discharge_limit_kW is not None:
-            d = 1e3 * self.discharge_limit_kW
-        return c, d
+        if self.charge_limit_kW is None and self.discharge_limit_kW is None:
+            return c, d
+        E, R = self._e_r(*key)
+        nan = math.nan
+        return _held_limits_W(c, d, nan if self.charge_limit_kW is None else float(self.charge_limit_kW),
+                              nan if self.discharge_limit_kW is None else float(self.discharge_limit_kW),
+                              E, R, self.U_max_V, self.U_min_V)
 
     def _solve_reference_currents(self, lim: dict):
         """Reference current limits such that the map meets the anchor exactly."""

@@ -58,6 +58,22 @@ def charge_limit_W(E_V, R_ohm, U_max_V, I_max_A):
     return (E_V + i * R_ohm) * i
 
 
+def held_limits_W(chg_map_W, dis_map_W, chg_kW, dis_kW, E_V, R_ohm, U_max_V, U_min_V):
+    """(charge_max_W, discharge_max_W) the ECU holds: the map's limits, or a scenario's override
+    [kW] (NaN: none) in a limit's place -- but never past the pack's voltage bounds. An override
+    replaces the map's *current* limits (the derated ratings); the cell voltage window
+    [U_min, U_max] is the BMS's protection and stands whatever the ECU is set to. So a cold or
+    empty pack holds an override of 60 kW to what it can give at U_min, and no override asks more
+    than E_b²/(4·R_b), the most the pack can deliver at all."""
+    c = chg_map_W
+    if not math.isnan(chg_kW):
+        c = min(1e3 * chg_kW, charge_limit_W(E_V, R_ohm, U_max_V, math.inf))
+    d = dis_map_W
+    if not math.isnan(dis_kW):
+        d = min(1e3 * dis_kW, discharge_limit_W(E_V, R_ohm, U_min_V, math.inf))
+    return c, d
+
+
 def point(s, t, temp_axis, soc_axis, ocv, res, n_cells, r_conn, dtc_ax, dtc, dtd_ax, dtd, dsc_ax, dsc,
           dsd_ax, dsd, U_max, U_min, I_chg_ref, I_dis_ref):
     """(E_b, R_b, charge_max_W, discharge_max_W) at SOC s [%], temperature t [°C]."""
@@ -98,11 +114,11 @@ def step(soc_pct, E_V, R_ohm, P_W, dt_s, capacity_Ah):
 
 #: the interpreted forms (what Battery's construction uses, compiled or not)
 PY = {"bracket": bracket, "bilinear": bilinear, "linear": linear, "charge_limit_W": charge_limit_W,
-      "discharge_limit_W": discharge_limit_W, "point": point}
+      "discharge_limit_W": discharge_limit_W, "point": point, "held_limits_W": held_limits_W}
 
 
 def _build():
-    global bracket, bilinear, linear, charge_limit_W, discharge_limit_W, point, current_A, step
+    global bracket, bilinear, linear, charge_limit_W, discharge_limit_W, point, current_A, step, held_limits_W
     import numba as _numba
     _jit = _numba.njit(cache=True)
     current_A, step = _jit(current_A), _jit(step)
@@ -111,6 +127,7 @@ def _build():
     linear = _jit(linear)
     charge_limit_W = _jit(charge_limit_W)
     discharge_limit_W = _jit(discharge_limit_W)
+    held_limits_W = _jit(held_limits_W)
     _A, _M = "float64[:]", "float64[:, :]"
     point = _numba.njit(f"UniTuple(float64, 4)(float64, float64, {_A}, {_A}, {_M}, {_M}, float64, float64, "
                         f"{', '.join([_A] * 8)}, float64, float64, float64, float64)", cache=True)(point)

@@ -88,11 +88,10 @@ def battery_point(P, s, t):
                      P[P_UMAX], P[P_UMIN], P[P_ICHG], P[P_IDIS])
 
 
-def power_limits(S, chg_map, dis_map):
-    """Battery.power_limits_W: the map's limits unless overridden [kW] (NaN: no override)."""
-    c = chg_map if math.isnan(S[S_CHG_KW]) else 1e3 * S[S_CHG_KW]
-    d = dis_map if math.isnan(S[S_DIS_KW]) else 1e3 * S[S_DIS_KW]
-    return c, d
+def power_limits(S, P, E, R, chg_map, dis_map):
+    """Battery.power_limits_W: the map's limits unless overridden [kW] (NaN: no override), within
+    the pack's voltage bounds (bodies.battery_kernel.held_limits_W)."""
+    return _bk.held_limits_W(chg_map, dis_map, S[S_CHG_KW], S[S_DIS_KW], E, R, P[P_UMAX], P[P_UMIN])
 
 
 def _operating_point(P, o, T, omega, u):
@@ -138,7 +137,7 @@ def sample(S, P, dt, t1_Nm, w1, t2_Nm, w2):
     S[S_HAS_PREV] = 1.0
     S[S_PB0], S[S_PM0], S[S_PL0] = p_bus, p_mech, p_loss
     E, R, chg_map, dis_map = battery_point(P, soc, temp)
-    chg, dis = power_limits(S, chg_map, dis_map)
+    chg, dis = power_limits(S, P, E, R, chg_map, dis_map)
     return 0, p_bus, p1, p2, E - cur * R, cur, soc, chg, dis
 
 

@@ -1,4 +1,6 @@
 """Battery and motors inside full runs: energy, SOC bookkeeping, power limits."""
+import math
+
 import numpy as np
 import pytest
 
@@ -55,6 +57,24 @@ def test_cold_battery_shrinks_limits():
     s = res.series
     assert s["P_discharge_limit_W"][0] < 0.8 * 78.8e3
     assert -s["P_charge_limit_W"][0] < 0.5 * 52.3e3
+
+
+def test_an_override_beyond_a_cold_empty_pack_is_held_to_its_voltage_floor():
+    """A discharge-limit override of 43 kW on a pack at -10 C and 10 % SOC, which can give only
+    ~24 kW at its lower voltage bound (E_b^2/(4 R_b) ~ 43 kW): the run starts the engine at the
+    heavy point A instead of failing in the electrical system (a case of the sensitivity design),
+    and from the ECU's first sample on the bus never draws more than the held limit (the EV state
+    the run starts from carries the point's full ring demand)."""
+    res = api.run("scenarios/baseline.toml", {
+        "battery.temperature_C": -10.0, "battery.soc_pct": 10.0, "battery.discharge_limit_kW": 43.3,
+        "operating_point.name": "A", "motors.mg2_torque_ratio": 1.4, "motors.mg1_torque_ratio": 1.1,
+        "control.torque_rate_limit_Nm_s": 500, "control.scurve_b": 600.0})
+    s = res.series
+    held = s["P_discharge_limit_W"]
+    assert held.max() < 0.7 * 43.3e3
+    sampled = s["t_s"] >= 1e-3
+    assert (s["P_bus_W"][sampled] <= held[sampled] * (1 + 2e-2)).all()
+    assert math.isfinite(res.metrics["t_start"])
 
 
 def _mean_run(**kw):

@@ -88,8 +88,25 @@ def test_limits_respect_voltage_and_current_bounds():
 def test_overrides_replace_the_map():
     b = make(charge_limit_kW=15.0)
     assert b.power_limits_W() == pytest.approx((15e3, ANCHOR[1]), rel=1e-9)
-    b = make(discharge_limit_kW=80.0, temperature_C=-10.0)
+    b = make(discharge_limit_kW=80.0, temperature_C=10.0)
     assert b.power_limits_W()[1] == 80e3
+
+
+def test_overrides_are_held_to_the_voltage_bounds():
+    """An override replaces the derated current limit, not the cell voltage window: asked for
+    more than the pack gives at U_min (U_max), it is held there -- below E_b²/(4·R_b)."""
+    b = make(discharge_limit_kW=200.0, soc_pct=10.0, temperature_C=-10.0)
+    d = b.power_limits_W()[1]
+    U, _ = b.terminal(d)
+    assert U == pytest.approx(b.U_min_V, rel=1e-9)
+    assert d < 200e3 and d < b.max_power_W()
+    b = make(charge_limit_kW=200.0, soc_pct=90.0, temperature_C=30.0)
+    c = b.power_limits_W()[0]
+    U, _ = b.terminal(-c)
+    assert U == pytest.approx(b.U_max_V, rel=1e-9) and c < 200e3
+    # an override inside the window stays as set; one limit's override leaves the other alone
+    b = make(discharge_limit_kW=20.0, soc_pct=10.0, temperature_C=-10.0)
+    assert b.power_limits_W() == (make(soc_pct=10.0, temperature_C=-10.0).power_limits_W()[0], 20e3)
 
 
 def test_terminal_follows_r_model():
