@@ -111,6 +111,23 @@ def keep_ring_torque(t_mg1: float, t_mg2: float, t_mg1_max: float, lv: Lever) ->
     return t1, t_mg2 - lv.i1 * (t1 - t_mg1) / lv.i2
 
 
+def ring_speed(w_mg1: float, w_mg2: float, lv: Lever) -> float:
+    """Ring speed [rad/s] from the two sun (motor) speeds, the lever relations solved for w_R."""
+    i1, i2 = lv.i1, lv.i2
+    return ((1.0 - i2) * w_mg1 - (1.0 - i1) * w_mg2) / ((1.0 - i2) * i1 - (1.0 - i1) * i2)
+
+
+def active_damping_Nm(w_mg1: float, w_mg2: float, w_wheel: float, gain_Nm_s_rad: float, lv: Lever) -> float:
+    """Anti-jerk damping as a correction of the ring demand [N·m, on the ring, the sign of
+    ``t_ring_req``]: gain·(w_R − i0·w_wheel), the drive shaft's twist rate referred to the ring
+    [rad/s] times a damping gain [N·m·s/rad]. While the ring runs ahead of the wheels the drive
+    torque is eased, while it lags it is raised, so the motors act as a damper across the drive
+    shaft (the shuffle mode) without changing the mean demand. Added to the ring demand, it goes
+    through the BC split like the demand itself (with the engine stopped 0.243 of it on MG1 and
+    0.757 on MG2, none at the carrier), and is clipped with it by the envelopes and the battery."""
+    return gain_Nm_s_rad * (ring_speed(w_mg1, w_mg2, lv) - lv.i0 * w_wheel)
+
+
 def ev_torques(t_ring_req: float, lv: Lever) -> tuple[float, float]:
     """Stage 1 (carrier held by B1): MG2 alone drives the ring, T_R = -i2·T_MG2."""
     return 0.0, -t_ring_req / lv.i2
@@ -118,7 +135,7 @@ def ev_torques(t_ring_req: float, lv: Lever) -> tuple[float, float]:
 
 def _build():
     global _pymax, _pymin, scurve_alpha, bc_torques, estimate_engine_torque, keep_ring_torque, ev_torques
-    global _softplus, scurve_speed, crank_speed_feedback, alpha_at_mg1_torque
+    global _softplus, scurve_speed, crank_speed_feedback, alpha_at_mg1_torque, ring_speed, active_damping_Nm
     import numba as _numba
     _jit = _numba.njit(cache=True)
     _pymax, _pymin = _jit(_pymax), _jit(_pymin)
@@ -128,6 +145,8 @@ def _build():
     scurve_speed, crank_speed_feedback, alpha_at_mg1_torque = _jit(scurve_speed), _jit(crank_speed_feedback), \
         _jit(alpha_at_mg1_torque)
     keep_ring_torque, ev_torques = _jit(keep_ring_torque), _jit(ev_torques)
+    ring_speed = _jit(ring_speed)
+    active_damping_Nm = _jit(active_damping_Nm)
 
 
 COMPILED = compile_kernels("HEVTWIN_PYTHON_ECU", _build, "controllers.basic_control (BC law)")

@@ -51,6 +51,7 @@ class EcuConfig:
     ring_priority: bool = False      # MG1 at its envelope: MG2 re-split to keep the ring torque
     limit_rule: str = "net"          # which power the battery limits hold: "net" bus or "per_motor"
     crank_speed_gain_1_s: float = 0.0    # speed feedback on the S-curve's target while cranking (0: none)
+    active_damping_Nm_s_rad: float = 0.0  # anti-jerk damping of the drive shaft's twist rate (0: none)
 
 
 class ECU:

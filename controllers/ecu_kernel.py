@@ -48,9 +48,9 @@ MAP_POLYNOMIAL, MAP_TABLE = 0, 1
 _E = _bus.P_CAP
 (P_TS, P_COMP, P_SA, P_SB, P_SC, P_RATE, P_APPLY, P_OPEN, P_IGN, P_ECVT_W,
  P_ECVT_K, P_ECVT_AMAX, P_DEMAND, P_LAG, P_KD, P_KSPEED, P_RING_PRIO, P_PER_MOTOR, P_DEC1, P_DEC2,
- P_I1, P_I2, P_I0, P_JEC, P_J1, P_J2, P_KW, P_MAP_KIND, P_BAND, P_M0, P_M1, P_M2, P_M3, P_M4, P_RPM,
- P_NMAP) = range(_E, _E + 36)
-P_MAP = _E + 36             # table engines: speeds, then gas torques (P_NMAP each)
+ P_I1, P_I2, P_I0, P_JEC, P_J1, P_J2, P_KW, P_KAD, P_MAP_KIND, P_BAND, P_M0, P_M1, P_M2, P_M3, P_M4, P_RPM,
+ P_NMAP) = range(_E, _E + 37)
+P_MAP = _E + 37             # table engines: speeds, then gas torques (P_NMAP each)
 
 # --- state vector ---
 (S_HAS_DE, S_PREV_DE, S_DE, S_HAS_D1, S_PREV_D1, S_D1, S_HAS_D2, S_PREV_D2, S_D2, S_HAS_DWH, S_PREV_DWH,
@@ -198,6 +198,9 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
         W[S_FIRED], W[S_T_FIRE] = 1.0, t
     fired = W[S_FIRED] != 0.0
     t_r_req = -W[S_RING]
+    if P[P_KAD] > 0.0:                               # anti-jerk damping across the drive shaft
+        t_r_req += bc.active_damping_Nm(w1, w2, w_wh, P[P_KAD], bc.Lever(P[P_I1], P[P_I2], P[P_I0], P[P_JEC],
+                                                                        P[P_J1], P[P_J2]))
     brake_cmd = P[P_APPLY] if stage == EV else 0.0
     lv = bc.Lever(P[P_I1], P[P_I2], P[P_I0], P[P_JEC], P[P_J1], P[P_J2])
     if not math.isfinite(u) or u <= 0.0:
@@ -293,7 +296,7 @@ def pack(cfg, lever, map_params: dict, motor_blocks: np.ndarray, torque_lags_s: 
             cfg.ecvt_speed_gain_1_s, cfg.ecvt_alpha_max_rad_s2, cfg.engine_demand_Nm, cfg.engine_lag_s,
             ts / (cfg.derivative_filter_s + ts), ts / (cfg.speed_filter_s + ts), float(cfg.ring_priority),
             float(cfg.limit_rule == "per_motor"), *(math.exp(-ts / tau) for tau in torque_lags_s),
-            *lever, cfg.crank_speed_gain_1_s, kind, map_params["band_rad_s"], *coef, rpm, len(table[0])]
+            *lever, cfg.crank_speed_gain_1_s, cfg.active_damping_Nm_s_rad, kind, map_params["band_rad_s"], *coef, rpm, len(table[0])]
     assert len(vals) == P_MAP - _E and len(motor_blocks) == _E
     return np.concatenate([np.asarray(motor_blocks, dtype=float), np.asarray(vals, dtype=float),
                            np.asarray(table[0], dtype=float), np.asarray(table[1], dtype=float)])

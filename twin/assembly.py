@@ -83,6 +83,7 @@ def ecu_config(sc: Scenario, p: parameters.PlantParams, ring_demand_Nm: float, i
         ring_priority=sc["control.ring_priority"],
         limit_rule=sc["battery.limit_rule"],
         crank_speed_gain_1_s=sc["control.crank_speed_gain_1_s"],
+        active_damping_Nm_s_rad=sc["control.active_damping_Nm_s_rad"],
     )
 
 

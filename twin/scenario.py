@@ -67,6 +67,10 @@ SCHEMA: dict[str, Field] = {
     "control.crank_speed_gain_1_s": F(10.0, float, 0.0, 200.0, unit="1/s",
                                       doc="speed feedback on the S-curve's target speed while cranking "
                                           "(anti-windup at MG1's envelope); 0: the S-curve open loop"),
+    "control.active_damping_Nm_s_rad": F(0.0, float, 0.0, 1000.0, unit="N·m·s/rad",
+                                         doc="anti-jerk damping: the ring demand eased by this gain times the "
+                                             "drive shaft's twist rate (motor speeds against the wheel speed); "
+                                             "0: the study's BC without it"),
     "control.ecvt_alpha_max_rad_s2": F(400.0, float, 0.0, 1e4, unit="rad/s²", lo_open=True),
     # first-order filter on the ECU's differentiated speeds (they feed the compensation
     # estimate): 0.3 ms, a ~500 Hz filter far above the ~20 Hz driveline content. Calibrated in

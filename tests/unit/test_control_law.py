@@ -108,3 +108,27 @@ def test_the_demand_at_mg1s_envelope_is_where_bc_asks_for_it():
     for t_mg1 in (-50.0, 0.0, 96.0):
         alpha = bc.alpha_at_mg1_torque(t_mg1, -140.0, -30.0, 2.0, LV)
         assert bc.bc_torques(-140.0, -30.0, alpha, 2.0, LV)[0] == pytest.approx(t_mg1, abs=1e-9)
+
+
+def test_ring_speed_inverts_the_lever_relations():
+    for w_r, w_c in ((120.0, 0.0), (80.0, 95.0), (-30.0, 40.0)):
+        w1 = LV.i1 * w_r + (1 - LV.i1) * w_c
+        w2 = LV.i2 * w_r + (1 - LV.i2) * w_c
+        assert bc.ring_speed(w1, w2, LV) == pytest.approx(w_r, rel=1e-12, abs=1e-12)
+
+
+def test_active_damping_opposes_the_drive_shafts_twist_rate():
+    """No correction while ring and wheels turn together; a ring running ahead of the wheels eases
+    the drive (the load torque on the ring, negative for drive, rises), one lagging raises it; the
+    correction is linear in the twist rate and goes through BC without touching the carrier."""
+    w_r, w_c = 117.0, 40.0
+    w1 = LV.i1 * w_r + (1 - LV.i1) * w_c
+    w2 = LV.i2 * w_r + (1 - LV.i2) * w_c
+    assert bc.active_damping_Nm(w1, w2, w_r / LV.i0, 30.0, LV) == pytest.approx(0.0, abs=1e-9)
+    ahead = bc.active_damping_Nm(w1, w2, (w_r - 2.0) / LV.i0, 30.0, LV)
+    lagging = bc.active_damping_Nm(w1, w2, (w_r + 1.0) / LV.i0, 30.0, LV)
+    assert ahead == pytest.approx(60.0, rel=1e-9) and lagging == pytest.approx(-30.0, rel=1e-9)
+    lv0 = bc.Lever(LV.i1, LV.i2, LV.i0, 0.0, 0.0, 0.0)
+    d1, d2 = np.subtract(bc.bc_torques(-100.0 + ahead, 0.0, 0.0, 0.0, lv0), bc.bc_torques(-100.0, 0.0, 0.0, 0.0, lv0))
+    assert LV.i1 * d1 + LV.i2 * d2 == pytest.approx(-ahead, rel=1e-9)      # the drive eased by it
+    assert (1 - LV.i1) * d1 + (1 - LV.i2) * d2 == pytest.approx(0.0, abs=1e-9)

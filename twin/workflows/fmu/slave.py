@@ -61,6 +61,7 @@ PARAMETER_KEYS = (
     "engine.manifold_pressure_kPa", "engine.ivc_deg", "engine.ecvt_torque_Nm",
     "control.scurve_a", "control.scurve_b", "control.scurve_c", "control.compensation",
     "control.ring_priority", "control.torque_rate_limit_Nm_s", "control.ecvt_engine_speed_rpm",
+    "control.active_damping_Nm_s_rad",
     "battery.soc_pct", "battery.temperature_C", "battery.limit_rule",
     "battery.charge_limit_kW", "battery.discharge_limit_kW",
     "motors.mg1_torque_ratio", "motors.mg2_torque_ratio",
