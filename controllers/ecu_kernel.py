@@ -4,7 +4,8 @@ compiled in place with numba; ``HEVTWIN_PYTHON_ECU=1`` keeps it interpreted, the
 One call per ECU sample: the four filtered derivatives, the motors' torque-lag model, the crank-speed
 filter and the mode sequence (:func:`controllers.sequencer.next_stage`), the demanded engine
 acceleration (S-curve, ECVT speed loop), the engine torque (motoring map blended to the demand
-after firing, or the torque-compensation estimate), the BC split with the optional ring-priority
+after firing, or the torque-compensation estimate), the optional anti-jerk damping of the ring
+demand, the BC split with the optional ring-priority
 re-split (:mod:`controllers.basic_control`), the change-rate limit, the envelope saturation, the
 far-inside screen and the battery-limit search (:func:`controllers.power_limit_kernel.limit`).
 :class:`controllers.ecu.ECU` is the view a Python caller uses (named settings and state, error
@@ -197,12 +198,11 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
     if stage == ECVT and W[S_FIRED] == 0.0:
         W[S_FIRED], W[S_T_FIRE] = 1.0, t
     fired = W[S_FIRED] != 0.0
+    lv = bc.Lever(P[P_I1], P[P_I2], P[P_I0], P[P_JEC], P[P_J1], P[P_J2])
     t_r_req = -W[S_RING]
     if P[P_KAD] > 0.0:                               # anti-jerk damping across the drive shaft
-        t_r_req += bc.active_damping_Nm(w1, w2, w_wh, P[P_KAD], bc.Lever(P[P_I1], P[P_I2], P[P_I0], P[P_JEC],
-                                                                        P[P_J1], P[P_J2]))
+        t_r_req += bc.active_damping_Nm(w1, w2, w_wh, P[P_KAD], lv)
     brake_cmd = P[P_APPLY] if stage == EV else 0.0
-    lv = bc.Lever(P[P_I1], P[P_I2], P[P_I0], P[P_JEC], P[P_J1], P[P_J2])
     if not math.isfinite(u) or u <= 0.0:
         return _failed(ERR_VOLTAGE)
     ctx1 = _bus.motor_ctx(P, _bus.MG1, w1, u)
@@ -296,7 +296,8 @@ def pack(cfg, lever, map_params: dict, motor_blocks: np.ndarray, torque_lags_s: 
             cfg.ecvt_speed_gain_1_s, cfg.ecvt_alpha_max_rad_s2, cfg.engine_demand_Nm, cfg.engine_lag_s,
             ts / (cfg.derivative_filter_s + ts), ts / (cfg.speed_filter_s + ts), float(cfg.ring_priority),
             float(cfg.limit_rule == "per_motor"), *(math.exp(-ts / tau) for tau in torque_lags_s),
-            *lever, cfg.crank_speed_gain_1_s, cfg.active_damping_Nm_s_rad, kind, map_params["band_rad_s"], *coef, rpm, len(table[0])]
+            *lever, cfg.crank_speed_gain_1_s, cfg.active_damping_Nm_s_rad, kind, map_params["band_rad_s"],
+            *coef, rpm, len(table[0])]
     assert len(vals) == P_MAP - _E and len(motor_blocks) == _E
     return np.concatenate([np.asarray(motor_blocks, dtype=float), np.asarray(vals, dtype=float),
                            np.asarray(table[0], dtype=float), np.asarray(table[1], dtype=float)])
