@@ -57,17 +57,23 @@ def retry_settings(sc: Scenario) -> list[dict]:
     Newton (a fresh Jacobian every iteration: modified Newton's kept Jacobian can fail at the B1
     release's stick-slip switch), then half the step, then full Newton at half the step, then a
     quarter of the step -- each only while the step stays at or above the scenario's smallest
-    allowed ``solver.step_s``. Measured on the shipped sensitivity design (41,792 runs): 55
-    starts need full Newton, 40 half the step, 10 full Newton at half the step and 5 a quarter
-    of the step (tests/system/test_stepper.py holds one that needs half the step and one that
-    needs a quarter); at a hard release modified Newton at half the step can converge where full
-    Newton fails at both steps."""
+    allowed ``solver.step_s`` --, and last ten times the Newton tolerance at the scenario's step.
+    Measured on the shipped sensitivity design (41,792 runs): 55 starts need full Newton, 40 half
+    the step, 10 full Newton at half the step and 5 a quarter of the step (tests/system/test_stepper.py
+    holds one that needs half the step and one that needs a quarter); at a hard release modified
+    Newton at half the step can converge where full Newton fails at both steps. The looser
+    tolerance is for a crank stalled for seconds (a cold, full pack that accepts almost no charge):
+    nearly static, each step's residual starts so small that a relative cut of 1e-6 lies below
+    round-off, at every step size (2 runs of that design; the test holds one)."""
     fixes = [{"solver.newton_modified": False}]
     half = sc["solver.step_s"] / 2
     if half >= SCHEMA["solver.step_s"].lo:
         fixes += [{"solver.step_s": half}, {"solver.newton_modified": False, "solver.step_s": half}]
     if half / 2 >= SCHEMA["solver.step_s"].lo:
         fixes.append({"solver.step_s": half / 2})
+    loose = float(f"{10.0 * sc['solver.newton_relative_tolerance']:.12g}")
+    if loose <= SCHEMA["solver.newton_relative_tolerance"].hi:
+        fixes.append({"solver.newton_relative_tolerance": loose})
     return fixes
 
 
@@ -95,6 +101,8 @@ def with_retry(sc: Scenario, run_once):
         return raw
     def said(fix):
         h = f"h = {fix['solver.step_s']:g} s" if "solver.step_s" in fix else ""
-        return " at ".join(x for x in ("full Newton" if "solver.newton_modified" in fix else "", h) if x)
+        tol = f"a Newton tolerance of {fix['solver.newton_relative_tolerance']:g}" \
+            if "solver.newton_relative_tolerance" in fix else ""
+        return " at ".join(x for x in ("full Newton" if "solver.newton_modified" in fix else "", h, tol) if x)
     tried = ", ".join(said(f) for f in fixes[:-1]) + (" and " if len(fixes) > 1 else "") + said(fixes[-1])
     raise SimulationError(f"{first}; the retries with {tried} failed too")

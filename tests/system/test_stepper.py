@@ -191,19 +191,21 @@ def test_retries_that_fail_too_end_in_one_named_error(monkeypatch):
     calls = []
 
     def failing(sc, progress, full_record):
-        calls.append((sc["solver.newton_modified"], sc["solver.step_s"]))
+        calls.append((sc["solver.newton_modified"], sc["solver.step_s"], sc["solver.newton_relative_tolerance"]))
         raise SimulationError("solver did not converge in the step from t = 0.1570 s (Newton failed)")
 
     monkeypatch.setattr(sim_mod, "_simulate_once", failing)
     with pytest.raises(SimulationError, match=r"t = 0\.1570 s .*retries with full Newton, h = 0\.00025 s, full "
-                                              r"Newton at h = 0\.00025 s and h = 0\.000125 s failed too"):
+                                              r"Newton at h = 0\.00025 s, h = 0\.000125 s and a Newton "
+                                              r"tolerance of 1e-05 failed too"):
         api.run("scenarios/baseline.toml", {"engine.model": "mean"})
-    assert calls == [(True, 5e-4), (False, 5e-4), (True, 2.5e-4), (False, 2.5e-4), (True, 1.25e-4)]
+    assert calls == [(True, 5e-4, 1e-6), (False, 5e-4, 1e-6), (True, 2.5e-4, 1e-6), (False, 2.5e-4, 1e-6),
+                     (True, 1.25e-4, 1e-6), (True, 5e-4, 1e-5)]
     calls.clear()                    # at the smallest allowed step there is no half step to try
-    with pytest.raises(SimulationError, match=r"retries with full Newton failed too"):
+    with pytest.raises(SimulationError, match=r"retries with full Newton and a Newton tolerance of 1e-05 failed too"):
         api.run("scenarios/baseline.toml", {"engine.model": "mean", "solver.step_s": 1e-5,
                                             "output.sample_time_s": 5e-4})
-    assert calls == [(True, 1e-5), (False, 1e-5)]
+    assert calls == [(True, 1e-5, 1e-6), (False, 1e-5, 1e-6), (True, 1e-5, 1e-5)]
 
 
 #: a sensitivity run (Sobol' N = 1024, point G) whose release step (t = 0.1625 s) fails with
@@ -231,6 +233,27 @@ HARD_G4 = {"engine.coolant_temp_C": 84.65431885793805, "engine.ert_ratio": 1.384
            "battery.discharge_limit_kW": 43.165701259858906, "battery.charge_limit_kW": 33.83131630718708,
            "motors.mg1_torque_ratio": 0.532861793693155, "motors.mg2_torque_ratio": 0.9921974023804068,
            "control.torque_rate_limit_Nm_s": "none", "control.compensation": True, "operating_point.name": "G"}
+
+
+#: one (Morris, the shipped sensitivity design, point G) with a pack at -10 C and 90 % SOC, which
+#: accepts only 11.2 kW: the crank stalls, creeps at 2 rpm, and after 1.9 s no step size meets the
+#: Newton tolerance of 1e-6 (the nearly static residual is near round-off); 1e-5 does
+STALLED_G = {"engine.coolant_temp_C": 25.0, "engine.ert_ratio": 1.4, "engine.initial_crank_angle_deg": 96.66666666666667,
+             "engine.manifold_pressure_kPa": 87.33333333333333, "engine.ivc_deg": 50.0,
+             "control.scurve_a": 76.6309432393553, "control.scurve_b": 600.0, "control.scurve_c": 0.21666666666666667,
+             "battery.temperature_C": -10.0, "battery.soc_pct": 90.0, "battery.discharge_limit_kW": 80.0,
+             "battery.charge_limit_kW": 41.666666666666664, "motors.mg1_torque_ratio": 1.1,
+             "motors.mg2_torque_ratio": 1.4, "control.torque_rate_limit_Nm_s": 2000, "control.compensation": True,
+             "operating_point.name": "G"}
+
+
+def test_a_stalled_crank_is_rescued_by_a_looser_newton_tolerance():
+    """The last retry, ten times the Newton tolerance, lets a crank that never starts run to its end
+    (a not-started run, a result) instead of failing."""
+    res = api.run("scenarios/baseline.toml", STALLED_G)
+    assert res.metrics["solver_retry"]["with"] == {"solver.newton_relative_tolerance": 1e-5}
+    assert res.metrics["status"] == "not_started"
+    assert max(abs(res.series["w_engine_rad_s"][res.series["t_s"] > 1.0])) < 5.0     # stalled, creeping
 
 
 @pytest.mark.parametrize("case, fix", [(HARD_G, {"solver.step_s": 2.5e-4}), (HARD_G4, {"solver.step_s": 1.25e-4})])
