@@ -58,13 +58,14 @@ def retry_settings(sc: Scenario) -> list[dict]:
     release's stick-slip switch), then half the step, then full Newton at half the step, then a
     quarter of the step -- each only while the step stays at or above the scenario's smallest
     allowed ``solver.step_s`` --, and last ten times the Newton tolerance at the scenario's step.
-    Measured on the shipped sensitivity design (41,792 runs): 55 starts need full Newton, 40 half
-    the step, 10 full Newton at half the step and 5 a quarter of the step (tests/system/test_stepper.py
-    holds one that needs half the step and one that needs a quarter); at a hard release modified
+    Measured on the shipped sensitivity design (41,792 runs): 58 starts need full Newton, 40 half
+    the step, 10 full Newton at half the step, 5 a quarter of the step and 2 the looser tolerance
+    (tests/system/test_stepper.py holds one that needs half the step, one a quarter and one the
+    tolerance); at a hard release modified
     Newton at half the step can converge where full Newton fails at both steps. The looser
     tolerance is for a crank stalled for seconds (a cold, full pack that accepts almost no charge):
     nearly static, each step's residual starts so small that a relative cut of 1e-6 lies below
-    round-off, at every step size (2 runs of that design; the test holds one)."""
+    round-off, at every step size."""
     fixes = [{"solver.newton_modified": False}]
     half = sc["solver.step_s"] / 2
     if half >= SCHEMA["solver.step_s"].lo:
