@@ -120,10 +120,10 @@ SCHEMA: dict[str, Field] = {
                                 doc="modified Newton (the Jacobian kept while it converges); false: a fresh "
                                     "Jacobian at every iteration (slower, more robust)"),
     # a step whose Newton solve fails stops the run (the fixed-step model cannot follow Exudyn's
-    # step cut); with retry the start is run again with full Newton, then with half the step,
-    # and the result records which setting it needed (metrics.solver_retry)
-    "solver.retry": F(True, bool, doc="rerun a start whose Newton solve failed with full Newton, then "
-                                      "with half the step"),
+    # step cut); with retry the start is run again with the settings of twin.solver.retry_settings
+    # in turn, and the result records which one it needed (metrics.solver_retry)
+    "solver.retry": F(True, bool, doc="rerun a start whose Newton solve failed with full Newton, smaller "
+                                      "steps, then a looser Newton tolerance (twin.solver.retry_settings)"),
     "solver.engine_coupling": F("implicit", str, choices=("implicit", "explicit"),
                                 doc="crank-angle engine torque: linearised in the crank's motion within the "
                                     "step (implicit) or its predicted end value held (explicit); mean engine: "
