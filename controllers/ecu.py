@@ -83,7 +83,7 @@ class ECU:
             raise ValueError(self._message(err, w_mg1, w_mg2, u_dc_V, chg, dis))
         return {"stage": stage, "t_mg1_cmd": t1, "t_mg2_cmd": t2, "brake_cmd_Pa": brake,
                 "fire": fire, "alpha_e_des": alpha, "t_eng_used": t_eng,
-                "alpha_e_meas": a_e, "limited_by": law.LIMITED_BY[why]}
+                "alpha_e_meas": a_e, "limited_by": law.primary_limit(why), "limits_mask": why}
 
     @staticmethod
     def _message(err, w1, w2, u, chg, dis) -> str:
@@ -123,7 +123,7 @@ class ECU:
 
     @property
     def limited_by(self) -> str | None:
-        return law.LIMITED_BY[int(self.S[law.S_LIMITED])]
+        return law.primary_limit(int(self.S[law.S_LIMITED]))
 
     @property
     def stage(self) -> int:

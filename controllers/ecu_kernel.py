@@ -20,8 +20,10 @@ value for |x| < ``TANH_EXACT`` (:func:`map_tanh_input`), beyond it both are ±1 
 :func:`sample` returns ``(error, stage, T_MG1, T_MG2, brake_cmd, fire, alpha_des, t_eng, alpha_meas,
 limited_by)``; ``error`` is 0 or one of ``ERR_*`` (the inputs it cannot use: a bus voltage that is
 not positive, a speed beyond a motor's field-weakening limit in the limit search, a non-finite
-input of the search), and then the state is left as it was. ``limited_by`` is an index into
-``LIMITED_BY``.
+input of the search), and then the state is left as it was. ``limited_by`` is a bit mask of the
+limits the commands sat at in this sample: bit k-1 for ``LIMITED_BY[k]`` (:func:`limit_names`). The
+battery's limit search names one constraint, the first active (net, per motor); either envelope's
+bit is set beside it when that envelope clipped the command.
 """
 from __future__ import annotations
 
@@ -42,6 +44,22 @@ from .sequencer import CRANK, ECVT, EV
 
 LIMITED_BY = (None, "mg1_envelope", "mg2_envelope", "discharge_limit", "charge_limit",
               "mg1_discharge_limit", "mg1_charge_limit", "mg2_discharge_limit", "mg2_charge_limit")
+
+
+def limit_names(mask: int) -> tuple[str, ...]:
+    """The limits a ``limited_by`` bit mask names, in ``LIMITED_BY`` order."""
+    return tuple(name for k, name in enumerate(LIMITED_BY[1:]) if int(mask) >> k & 1)
+
+
+def primary_limit(mask: int) -> str | None:
+    """The one limit that set the sample's commands: the battery's when it was active (its search
+    ran on the envelope-clipped commands), else MG1's envelope, else MG2's (None: no limit)."""
+    m = int(mask)
+    if m >> 2:                          # one battery constraint at most (bits 2 and up)
+        return LIMITED_BY[m.bit_length()]
+    return LIMITED_BY[1] if m & 1 else (LIMITED_BY[2] if m & 2 else None)
+
+
 TANH_EXACT = 20.0           # |x| beyond which numpy's and the C library's tanh are both exactly ±1
 MAP_POLYNOMIAL, MAP_TABLE = 0, 1
 
@@ -248,7 +266,7 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
     # exactly there (deadbeat on the known lag).
     o1 = _pymax(-m1, _pymin(m1, t1))
     o2 = _pymax(-m2, _pymin(m2, t2))
-    why = 1 if o1 != t1 else (2 if o2 != t2 else 0)
+    why = (1 if o1 != t1 else 0) | (2 if o2 != t2 else 0)
     p1 = o1 + (e1 - o1) * d1
     p2 = o2 + (e2 - o2) * d2
     wn1, wn2 = w1 + a_1 * ts, w2 + a_2 * ts
@@ -259,7 +277,7 @@ def sample(S, P, t, w_e, w1, w2, w_wh, p_b1, u, p_bus, chg, dis, th_np):
         if active >= 3:                  # a battery limit (net or per motor) is active
             o1 = _pymax(-m1, _pymin(m1, (l1 - e1 * d1) / (1.0 - d1)))
             o2 = _pymax(-m2, _pymin(m2, (l2 - e2 * d2) / (1.0 - d2)))
-            why = active
+            why |= 1 << (active - 1)
     W[S_CMD1], W[S_CMD2] = o1, o2
     W[S_LIMITED] = why
     S[:] = W

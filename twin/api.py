@@ -49,6 +49,7 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
     m["electrical"] = raw.electrical
     m["engine"] = raw.engine
     m["limits_active_samples"] = raw.models.pop("limited_samples", {})
+    m["limits_binding_samples"] = metrics.limits_binding_samples(raw.ecu_log["limits_mask"])
     m["solver_retry"] = raw.retry and {**raw.retry, "scenario_hash": sc.hash()}
     info = {"stage_start_s": raw.stage_start_s, "ignored_keys": raw.ignored_keys}
     series = build_series(raw, p, j)

@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 
+from controllers.ecu_kernel import LIMITED_BY
 from controllers.sequencer import CRANK, ECVT, RELEASE
 
 from .butterworth import butter2, filtfilt
@@ -79,3 +80,13 @@ def start_metrics(t: np.ndarray, a_v: np.ndarray, stage_start_s: dict, cutoff_Hz
     }
     m.update(comfort_metrics(t, a_v, (lo, hi), a_f))
     return m, j
+
+
+def limits_binding_samples(limits_mask) -> dict[str, int]:
+    """Per limit, the ECU samples at which it cut a motor command, from the ECU log's
+    ``limits_mask`` column (controllers.ecu_kernel: bit k-1 for ``LIMITED_BY[k]``). Where two limits
+    cut in the same sample (MG1's and MG2's envelopes, or an envelope and the battery), both count:
+    unlike ``limits_active_samples``, which names one limit per sample."""
+    m = np.asarray(limits_mask, dtype=np.int64)
+    counts = {name: int(np.count_nonzero((m >> k) & 1)) for k, name in enumerate(LIMITED_BY[1:])}
+    return {name: n for name, n in counts.items() if n}

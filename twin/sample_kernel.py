@@ -30,7 +30,7 @@ from controllers import ecu_kernel as _ecu
 
 LOG_KEYS = ("t", "stage", "t_mg1_cmd", "t_mg2_cmd", "brake_cmd_Pa", "b1_pressure_Pa", "alpha_e_des",
             "t_eng_used", "alpha_e_meas", "t_brake", "P_bus_W", "P_mg1_W", "P_mg2_W", "u_dc_V", "i_batt_A",
-            "soc_pct", "P_charge_limit_W", "P_discharge_limit_W")
+            "soc_pct", "P_charge_limit_W", "P_discharge_limit_W", "limits_mask")
 _lag, _road = lagged_torque_Nm, road_torque_Nm      # the laws (compiled by _build)
 MEASURED = ("engine", "mg1", "mg2", "vehicle", "carrier", "ring")
 
@@ -88,6 +88,7 @@ def sample(t, v, p_b1, t_brake, th_np, S, P, L, row):
     r = L[row]
     r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8] = t, stage, c1, c2, brake, p_b1, alpha, t_eng, a_e
     r[9], r[10], r[11], r[12], r[13], r[14], r[15], r[16], r[17] = t_brake, p_bus, p1, p2, u, i_b, soc, -chg, dis
+    r[18] = why
     t_fire = S[S_ECU + _ecu.S_T_FIRE]
     done = fire and t >= t_fire + P[C_AFTER]          # C_AFTER = inf: run on after ignition
     return 0, road, c1, c2, brake, fire, why, done, a1, a2

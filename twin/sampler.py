@@ -15,7 +15,7 @@ from functools import partial
 import exudyn as exu
 
 from bodies.layout import INDEX
-from controllers.ecu_kernel import LIMITED_BY
+from controllers.ecu_kernel import primary_limit
 
 from .recorder import ECU_KEYS, ELEC_KEYS
 from .sample_kernel import LOG_KEYS, MEASURED, SampleChain
@@ -77,6 +77,7 @@ class ReferenceSampler:
             sim.limited[out["limited_by"]] = sim.limited.get(out["limited_by"], 0) + 1
         row = {k: out[k] for k in ECU_KEYS}
         row.update(elec, t=t, b1_pressure_Pa=plant.b1_pressure.value, t_brake=plant.brake_torque(),
+                   limits_mask=out["limits_mask"],
                    P_charge_limit_W=-chg_lim, P_discharge_limit_W=dis_lim)
         sim.log.append([row[k] for k in LOG_KEYS])
         sim.elec, sim.ecu_out = elec, out
@@ -143,7 +144,7 @@ class CompiledSampler:
         if fire and not sim.engine.fired:
             sim.fire_engine(t)
         if why:
-            name = LIMITED_BY[why]
+            name = primary_limit(why)
             sim.limited[name] = sim.limited.get(name, 0) + 1
         sim.report_progress(t)
         if done:

@@ -97,3 +97,18 @@ def test_per_motor_rule_lets_a_charge_limit_slow_the_crank():
     s = per.series
     w = (s["t_s"] >= t0) & (s["t_s"] <= tf)
     assert s["P_mg1_W"][w].min() >= -15e3 * 1.005
+
+
+def test_a_derated_mg2_under_mg1s_envelope_is_counted_as_binding():
+    """MG2 at 0.4 of its envelope (98 N·m at low speed, ~81 N·m at the 270 rad/s of the first
+    cranking) cannot carry BC's share of the ring demand while MG1 sits at its envelope: the
+    per-sample primary limit names MG1's envelope, and only the binding count shows how long
+    MG2's envelope cut its command too. Every sample that names a primary limit also counts it
+    as binding, and MG2's command sits at or below its nominal-derated envelope throughout."""
+    res = _mean_run(**{"motors.mg2_torque_ratio": 0.4})
+    active, binding = res.metrics["limits_active_samples"], res.metrics["limits_binding_samples"]
+    assert all(binding.get(name, 0) >= n for name, n in active.items())
+    assert binding["mg2_envelope"] > 5 * active.get("mg2_envelope", 0) + 50
+    log = res.ecu_log
+    cut = (log["limits_mask"].astype(int) >> 1 & 1).astype(bool)
+    assert log["t_mg2_cmd"][cut].max() <= 0.4 * 246.0 + 1e-9

@@ -17,14 +17,14 @@ LV = bc.Lever(-3.1786, 2.3421, 4.044, 0.1888, 0.041, 0.0723)
 U = 300.0
 
 
-def make_ecu(rate=None, limits=(52.3e3, 78.8e3)):
+def make_ecu(rate=None, limits=(52.3e3, 78.8e3), mg2=MG2):
     cfg = EcuConfig(sample_time_s=1e-3, ring_demand_Nm=140.0, compensation=False, scurve_a_1_s=100.0,
                     scurve_b_rad_s2=400.0, scurve_c_s=0.193, torque_rate_limit_Nm_s=rate, release_time_s=0.0,
                     brake_apply_pressure_Pa=1e6, brake_open_pressure_Pa=1e5, ignition_speed_rad_s=105.0,
                     ecvt_engine_speed_rad_s=126.0, ecvt_speed_gain_1_s=8.0, ecvt_alpha_max_rad_s2=400.0,
                     engine_demand_Nm=40.0, engine_lag_s=0.08, derivative_filter_s=0.005)
     friction = {"kind": "polynomial", "coefficients": (20.0, 0.0, 0.0), "band_rad_s": 1.0}
-    return ECU(cfg, LV, friction, MG1, MG2, lambda: limits)
+    return ECU(cfg, LV, friction, MG1, mg2, lambda: limits)
 
 
 def test_filtered_derivative_of_ramp_converges_to_slope():
@@ -56,6 +56,30 @@ def test_commands_stay_in_envelope():
         out = ecu.sample(k * 1e-3, 0.0, -230.0, 170.0, 18.0, 0.0, U)
         assert abs(out["t_mg1_cmd"]) <= MG1.max_torque_Nm(-230.0, U) + 1e-9
     assert out["limited_by"] == "mg1_envelope"
+
+
+def test_both_envelopes_cutting_are_both_named():
+    """A derated MG2 (ratio 0.2: 49 N·m) cannot carry BC's 0.757 share of 140 N·m while MG1 is at
+    its envelope too: the sample's mask names both, the primary limit stays MG1's envelope."""
+    mg2 = PMSM(datafile.load("mg2"), torque_ratio=0.2)
+    ecu = make_ecu(mg2=mg2)
+    for k in range(400):
+        out = ecu.sample(k * 1e-3, 0.0, -230.0, 170.0, 18.0, 0.0, U)
+    assert out["t_mg1_cmd"] == pytest.approx(MG1.max_torque_Nm(-230.0, U), rel=1e-12)
+    assert out["t_mg2_cmd"] == pytest.approx(mg2.max_torque_Nm(170.0, U), rel=1e-12)
+    assert ecu_kernel.limit_names(out["limits_mask"]) == ("mg1_envelope", "mg2_envelope")
+    assert out["limited_by"] == ecu.limited_by == "mg1_envelope"
+
+
+def test_limit_mask_names_and_primary():
+    bit = {name: 1 << k for k, name in enumerate(ecu_kernel.LIMITED_BY[1:])}
+    assert ecu_kernel.limit_names(0) == () and ecu_kernel.primary_limit(0) is None
+    assert ecu_kernel.primary_limit(bit["mg2_envelope"]) == "mg2_envelope"
+    both = bit["mg1_envelope"] | bit["mg2_envelope"]
+    assert ecu_kernel.primary_limit(both) == "mg1_envelope"
+    for battery in ecu_kernel.LIMITED_BY[3:]:       # the battery's constraint outranks the envelopes
+        assert ecu_kernel.primary_limit(both | bit[battery]) == battery
+        assert ecu_kernel.limit_names(both | bit[battery]) == ("mg1_envelope", "mg2_envelope", battery)
 
 
 def test_discharge_limit_on_predicted_power():

@@ -65,3 +65,12 @@ def test_a_run_does_not_import_scipy_signal():
     root = Path(__file__).resolve().parents[2]
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root)
     assert out.stdout.strip().endswith("False")
+
+
+def test_limits_binding_counts_every_limit_of_a_sample():
+    bit = {name: 1 << k for k, name in enumerate(metrics.LIMITED_BY[1:])}
+    mask = [0, bit["mg1_envelope"], bit["mg1_envelope"] | bit["mg2_envelope"], bit["mg2_envelope"],
+            bit["mg1_envelope"] | bit["mg1_charge_limit"], 0]
+    assert metrics.limits_binding_samples(np.array(mask, dtype=float)) == \
+        {"mg1_envelope": 3, "mg2_envelope": 2, "mg1_charge_limit": 1}
+    assert metrics.limits_binding_samples(np.zeros(4)) == {}
