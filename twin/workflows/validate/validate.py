@@ -12,6 +12,10 @@ pipeline. Checks and their tolerances:
 * calibration: the study's 24 published numbers within 10 % (the goal, 5 %, is reported) and its A–I orderings;
 * regression: the baseline and the study set against ``scenarios/reference/regression.csv``
   (j_max within 2 %, t_start within 2 ms, same status).
+
+``validation.md`` adds, below the table, each calibration case's change from the baseline, the
+study's beside the twin's (:func:`against_baseline`): a level error cancels there, so what it
+shows is whether the twin answers a change as the study does.
 """
 from __future__ import annotations
 
@@ -95,15 +99,19 @@ def _convergence() -> Check:
                  f"j_max {100 * dj:.2f} %, t_start {1e3 * dt:.1f} ms", "< 2 %, <= 1 ms")
 
 
-def _calibration() -> list[Check]:
+def _calibration_runs() -> tuple[dict, dict]:
+    """The calibration spec and each target's run metrics {target: metrics}."""
     from twin import api
     from twin.workflows.calibrate.calibration import spec
-    out = []
     sp = spec()
-    got = {}
+    return sp, {name: api.run(api.load_scenario(BASELINE, tgt.get("overrides", {}))).metrics
+                for name, tgt in sp["targets"].items()}
+
+
+def _calibration(sp: dict, got: dict) -> list[Check]:
+    out = []
     for name, tgt in sp["targets"].items():
-        m = api.run(api.load_scenario(BASELINE, tgt.get("overrides", {}))).metrics
-        got[name] = m
+        m = got[name]
         for metric in ("j_max", "t_start"):
             if metric in tgt:
                 v = m[metric]
@@ -183,21 +191,50 @@ def _regression(out_dir: Path, quick: bool, update: bool) -> list[Check]:
                   f"j_max {100 * REG_J_REL:g} %, t_start {1e3 * REG_T_ABS:g} ms")]
 
 
+def against_baseline(targets: dict, got: dict, base: str = "cold") -> str:
+    """A Markdown table: each target's change from the baseline target ``base``, the study's and
+    the twin's, for j_max and t_start. A level error moves both runs alike and cancels here; what
+    is left is how the twin answers the change (a case the twin finds inert shows +0 % where the
+    study moved)."""
+    def change(v, b):
+        return None if v is None or b is None or not b else 100.0 * (v / b - 1.0)
+
+    def cell(x):
+        return "—" if x is None else f"{x:+.0f} %"
+
+    lines = [f"Each case against the baseline ({base}): the study's change and the twin's.", "",
+             "| case | j_max: study | j_max: twin | t_start: study | t_start: twin |", "|---|---|---|---|---|"]
+    tb, gb = targets[base], got[base]
+    for name, tgt in targets.items():
+        if name == base or not ("j_max" in tgt or "t_start" in tgt):   # B-I: orderings only
+            continue
+        row = [name]
+        for metric in ("j_max", "t_start"):
+            study = change(tgt.get(metric), tb.get(metric))
+            twin = change(got[name].get(metric), gb.get(metric)) if metric in tgt else None
+            row += [cell(study), cell(twin)]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def validate(out_dir: Path, quick: bool = False, update_reference: bool = False, log=print,
              force: bool = False) -> list[Check]:
     from twin import outdir
     out_dir = outdir.claim(out_dir, force=force, names=("validation.json", "validation.md"))
     checks: list[Check] = []
     t0 = time.perf_counter()
-    for fn in (_kinematics, _modes, _energy, _convergence, _calibration):
+    for fn in (_kinematics, _modes, _energy, _convergence):
         log(f"  running {fn.__name__.strip('_')} ...")
         got = fn()
         checks.extend(got if isinstance(got, list) else [got])
+    log("  running calibration ...")
+    sp, runs = _calibration_runs()
+    checks.extend(_calibration(sp, runs))
     log("  running regression ...")
     checks.extend(_regression(out_dir, quick, update_reference))
     outdir.write_text(out_dir / "validation.json", json.dumps(
         {"wall_s": time.perf_counter() - t0, "checks": [asdict(c) for c in checks]}, indent=2) + "\n")
-    outdir.write_text(out_dir / "validation.md", table(checks) + "\n")
+    outdir.write_text(out_dir / "validation.md", table(checks) + "\n\n" + against_baseline(sp["targets"], runs) + "\n")
     return checks
 
 
