@@ -87,6 +87,17 @@ def limits_binding_samples(limits_mask) -> dict[str, int]:
     ``limits_mask`` column (controllers.ecu_kernel: bit k-1 for ``LIMITED_BY[k]``). Where two limits
     cut in the same sample (MG1's and MG2's envelopes, or an envelope and the battery), both count:
     unlike ``limits_active_samples``, which names one limit per sample."""
+    return {name: n for name, (n, _, _) in limits_binding_spans(np.zeros(len(limits_mask)), limits_mask).items()}
+
+
+def limits_binding_spans(t_s, limits_mask) -> dict[str, tuple[int, float, float]]:
+    """Per limit that cut a command at some ECU sample: (samples, first and last sample time [s]),
+    from the ECU log's sample times and ``limits_mask`` column (see limits_binding_samples)."""
+    t = np.asarray(t_s, dtype=float)
     m = np.asarray(limits_mask, dtype=np.int64)
-    counts = {name: int(np.count_nonzero((m >> k) & 1)) for k, name in enumerate(LIMITED_BY[1:])}
-    return {name: n for name, n in counts.items() if n}
+    out = {}
+    for k, name in enumerate(LIMITED_BY[1:]):
+        cut = ((m >> k) & 1).astype(bool)
+        if cut.any():
+            out[name] = (int(cut.sum()), float(t[cut][0]), float(t[cut][-1]))
+    return out

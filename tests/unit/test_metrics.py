@@ -74,3 +74,10 @@ def test_limits_binding_counts_every_limit_of_a_sample():
     assert metrics.limits_binding_samples(np.array(mask, dtype=float)) == \
         {"mg1_envelope": 3, "mg2_envelope": 2, "mg1_charge_limit": 1}
     assert metrics.limits_binding_samples(np.zeros(4)) == {}
+
+
+def test_limits_binding_spans_give_count_and_first_last_time():
+    bit = {name: 1 << k for k, name in enumerate(metrics.LIMITED_BY[1:])}
+    t = np.array([0.1, 0.2, 0.3, 0.4])
+    mask = np.array([bit["mg2_envelope"], 0, bit["mg1_envelope"] | bit["mg2_envelope"], bit["mg1_envelope"]])
+    assert metrics.limits_binding_spans(t, mask) == {"mg1_envelope": (2, 0.3, 0.4), "mg2_envelope": (2, 0.1, 0.3)}

@@ -4,8 +4,8 @@
 
 Without ``--case`` it runs the baseline and the six released cases of docs/diagnosis.md
 ("Sixth pass"). For each start it prints j_max (and when, at which crank speed), t_start, the
-limits that cut a motor command (ECU samples; every limit that cut counts, so MG2's envelope
-shows beside MG1's), the largest MG1 and MG2 torques and electrical powers during
+limits that cut a motor command during the crank (ECU samples, first and last time; every limit
+that cut counts, so MG2's envelope shows beside MG1's), the largest MG1 and MG2 torques and electrical powers during
 the cranking against their limits, the battery's limits and lowest bus voltage, the damper's peak
 twist and its margin to the end stop, and the crank speed reached against the ignition speed.
 """
@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from twin import api
+from twin.metrics import limits_binding_spans
 from twin.scenario import parse_override
 
 RPM = 60.0 / (2.0 * math.pi)
@@ -41,7 +42,7 @@ def signals(overrides: dict) -> dict:
     lt = log["t"]
     lc = (lt >= t0) & (lt <= tf)
     return {"j_max": m["j_max"], "t_jmax": t[k], "w_jmax_rpm": s["w_engine_rad_s"][k] * RPM, "t_start": m["t_start"],
-            "limits": m["limits_binding_samples"], "samples": int(lc.sum()),
+            "limits": limits_binding_spans(lt[lc], log["limits_mask"][lc]), "samples": int(lc.sum()),
             "T_mg1_max": float(np.max(np.abs(s["T_mg1_Nm"][crank]))), "T_mg2_max": float(np.max(s["T_mg2_Nm"][crank])),
             "P_mg1_min_kW": float(np.min(log["P_mg1_W"][lc])) / 1e3, "P_mg2_max_kW": float(np.max(log["P_mg2_W"][lc])) / 1e3,
             "P_bus_max_kW": float(np.max(log["P_bus_W"][lc])) / 1e3,
@@ -53,13 +54,13 @@ def signals(overrides: dict) -> dict:
 
 
 def table(cases) -> str:
-    head = ("| case | j_max [m/s³] (at t, crank rpm) | t_start [s] | limits that cut a command (ECU samples of the run) "
+    head = ("| case | j_max [m/s³] (at t, crank rpm) | t_start [s] | limits that cut a command: ECU samples of the crank (first–last) "
             "| MG1 max / MG2 max [N·m] | P_MG1 min / P_MG2 max / P_bus max [kW] | charge / discharge limit [kW], "
             "u_dc min [V] | damper peak (margin) [°] | crank max / ignition [rpm] |")
     rows = [head, "|" + "---|" * 9]
     for name, ov in cases:
         g = signals(ov)
-        lim = ", ".join(f"{k} {v}" for k, v in g["limits"].items()) or "none"
+        lim = ", ".join(f"{k} {n} ({a:.2f}–{b:.2f} s)" for k, (n, a, b) in g["limits"].items()) or "none"
         ts = "never" if g["t_start"] is None else f"{g['t_start']:.3f}"
         rows.append(f"| {name} | {g['j_max']:.1f} ({g['t_jmax']:.3f} s, {g['w_jmax_rpm']:.0f}) | {ts} | {lim} "
                     f"(of {g['samples']}) | {g['T_mg1_max']:.1f} / {g['T_mg2_max']:.1f} | {g['P_mg1_min_kW']:.1f} / "
