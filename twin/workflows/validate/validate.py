@@ -195,7 +195,7 @@ def against_baseline(targets: dict, got: dict, base: str = "cold") -> str:
     """A Markdown table: each target's change from the baseline target ``base``, the study's and
     the twin's, for j_max and t_start. A level error moves both runs alike and cancels here; what
     is left is how the twin answers the change (a case the twin finds inert shows +0 % where the
-    study moved)."""
+    study moved; a run whose engine did not start shows "no start")."""
     def change(v, b):
         return None if v is None or b is None or not b else 100.0 * (v / b - 1.0)
 
@@ -209,10 +209,11 @@ def against_baseline(targets: dict, got: dict, base: str = "cold") -> str:
         if name == base or not ("j_max" in tgt or "t_start" in tgt):   # B-I: orderings only
             continue
         row = [name]
+        started = got[name].get("status", "ok") == "ok"
         for metric in ("j_max", "t_start"):
             study = change(tgt.get(metric), tb.get(metric))
             twin = change(got[name].get(metric), gb.get(metric)) if metric in tgt else None
-            row += [cell(study), cell(twin)]
+            row += [cell(study), cell(twin) if started or metric not in tgt else "no start"]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 

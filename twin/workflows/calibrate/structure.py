@@ -1,0 +1,57 @@
+"""How the twin answers the study's changes, with trial settings: each calibration case's change
+from the baseline, the study's beside the twin's.
+
+    python -m twin.workflows.calibrate.structure [--set key=value]... [--workers N]
+
+A level error moves the baseline and the case alike and cancels in the ratio, so this separates
+what a refit of levels can fix from what it cannot (docs/diagnosis.md, eleventh pass). ``--set``
+applies an override to every run, baseline included, to try a hypothesis before a refit; the
+scenario's overrides of each case still apply on top. ``hevtwin validate`` writes the same table
+for the fit in use.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+from twin.errors import ScenarioError
+from twin.scenario import parse_override
+
+from .calibration import BASE_SCENARIO, _evaluate, spec
+
+
+def runs(common: dict, workers: int | None = None) -> tuple[dict, dict]:
+    """(targets, {target: metrics}) with ``common`` applied to every target's run."""
+    from twin import api
+    api.load_scenario(BASE_SCENARIO, common)          # a bad key or value: one clear error, no runs
+    targets = {name: t for name, t in spec()["targets"].items() if {"j_max", "t_start"} & set(t)}
+    jobs = [(name, {**common, **t.get("overrides", {})}) for name, t in targets.items()]
+    with ProcessPoolExecutor(workers) as ex:
+        got = dict(ex.map(_evaluate, jobs))
+    failed = {n: g["error"] for n, g in got.items() if "error" in g}
+    if failed:
+        name, err = next(iter(failed.items()))
+        raise ScenarioError(f"{len(failed)} run(s) failed, first {name}: {err}")
+    return targets, got
+
+
+def main(argv=None) -> int:
+    from twin.workflows.validate.validate import against_baseline
+    ap = argparse.ArgumentParser(prog="python -m twin.workflows.calibrate.structure")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override for every run (repeatable)")
+    ap.add_argument("--workers", type=int, default=None)
+    a = ap.parse_args(argv)
+    try:
+        common = dict(parse_override(s) for s in a.set)
+        targets, got = runs(common, a.workers)
+    except (ScenarioError, ValueError) as exc:
+        print(f"structure: {exc}", file=sys.stderr)
+        return 2
+    print(against_baseline(targets, got))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
