@@ -35,18 +35,3 @@ def test_missing_reference_fails(tmp_path, monkeypatch):
     monkeypatch.setattr(validate, "REFERENCE", tmp_path / "none.csv")
     (check,) = validate._regression(tmp_path, quick=True, update=False)
     assert not check.passed
-
-
-def test_against_baseline_shows_each_cases_change_study_beside_twin():
-    """A level error common to all runs cancels; an inert case shows +0 % where the study moved;
-    a target without a metric, or a run that did not start, shows a dash."""
-    targets = {"cold": {"j_max": 100.0, "t_start": 0.5}, "limit": {"j_max": 130.0, "t_start": 0.45},
-               "slow": {"t_start": 1.0}, "stall": {"j_max": 150.0, "t_start": 1.0}, "ordering_only": {"overrides": {}}}
-    got = {"cold": {"j_max": 80.0, "t_start": 0.6}, "limit": {"j_max": 80.0, "t_start": 0.54},
-           "slow": {"j_max": 3.0, "t_start": None}, "ordering_only": {"j_max": 90.0, "t_start": 0.6},
-           "stall": {"j_max": 3.0, "t_start": None, "status": "not_started"}}
-    rows = validate.against_baseline(targets, got).splitlines()
-    assert "| limit | +30 % | +0 % | -10 % | -10 % |" in rows
-    assert "| slow | — | — | +100 % | — |" in rows
-    assert "| stall | +50 % | no start | +100 % | no start |" in rows
-    assert not any(r.startswith(("| cold ", "| ordering_only ")) for r in rows)

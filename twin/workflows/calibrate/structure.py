@@ -21,6 +21,33 @@ from twin.scenario import parse_override
 from .calibration import BASE_SCENARIO, _evaluate, spec
 
 
+def against_baseline(targets: dict, got: dict, base: str = "cold") -> str:
+    """A Markdown table: each target's change from the baseline target ``base``, the study's and
+    the twin's, for j_max and t_start. A level error moves both runs alike and cancels here; what
+    is left is how the twin answers the change (a case the twin finds inert shows +0 % where the
+    study moved; a run whose engine did not start shows "no start")."""
+    def change(v, b):
+        return None if v is None or b is None or not b else 100.0 * (v / b - 1.0)
+
+    def cell(x):
+        return "—" if x is None else f"{x:+.0f} %"
+
+    lines = [f"Each case against the baseline ({base}): the study's change and the twin's.", "",
+             "| case | j_max: study | j_max: twin | t_start: study | t_start: twin |", "|---|---|---|---|---|"]
+    tb, gb = targets[base], got[base]
+    for name, tgt in targets.items():
+        if name == base or not ("j_max" in tgt or "t_start" in tgt):   # B-I: orderings only
+            continue
+        row = [name]
+        started = got[name].get("status", "ok") == "ok"
+        for metric in ("j_max", "t_start"):
+            study = change(tgt.get(metric), tb.get(metric))
+            twin = change(got[name].get(metric), gb.get(metric)) if metric in tgt else None
+            row += [cell(study), cell(twin) if started or metric not in tgt else "no start"]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def runs(common: dict, workers: int | None = None) -> tuple[dict, dict]:
     """(targets, {target: metrics}) with ``common`` applied to every target's run."""
     from twin import api
@@ -37,7 +64,6 @@ def runs(common: dict, workers: int | None = None) -> tuple[dict, dict]:
 
 
 def main(argv=None) -> int:
-    from twin.workflows.validate.validate import against_baseline
     ap = argparse.ArgumentParser(prog="python -m twin.workflows.calibrate.structure")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override for every run (repeatable)")

@@ -14,7 +14,7 @@ pipeline. Checks and their tolerances:
   (j_max within 2 %, t_start within 2 ms, same status).
 
 ``validation.md`` adds, below the table, each calibration case's change from the baseline, the
-study's beside the twin's (:func:`against_baseline`): a level error cancels there, so what it
+study's beside the twin's (``twin.workflows.calibrate.structure.against_baseline``): a level error cancels there, so what it
 shows is whether the twin answers a change as the study does.
 """
 from __future__ import annotations
@@ -191,33 +191,6 @@ def _regression(out_dir: Path, quick: bool, update: bool) -> list[Check]:
                   f"j_max {100 * REG_J_REL:g} %, t_start {1e3 * REG_T_ABS:g} ms")]
 
 
-def against_baseline(targets: dict, got: dict, base: str = "cold") -> str:
-    """A Markdown table: each target's change from the baseline target ``base``, the study's and
-    the twin's, for j_max and t_start. A level error moves both runs alike and cancels here; what
-    is left is how the twin answers the change (a case the twin finds inert shows +0 % where the
-    study moved; a run whose engine did not start shows "no start")."""
-    def change(v, b):
-        return None if v is None or b is None or not b else 100.0 * (v / b - 1.0)
-
-    def cell(x):
-        return "—" if x is None else f"{x:+.0f} %"
-
-    lines = [f"Each case against the baseline ({base}): the study's change and the twin's.", "",
-             "| case | j_max: study | j_max: twin | t_start: study | t_start: twin |", "|---|---|---|---|---|"]
-    tb, gb = targets[base], got[base]
-    for name, tgt in targets.items():
-        if name == base or not ("j_max" in tgt or "t_start" in tgt):   # B-I: orderings only
-            continue
-        row = [name]
-        started = got[name].get("status", "ok") == "ok"
-        for metric in ("j_max", "t_start"):
-            study = change(tgt.get(metric), tb.get(metric))
-            twin = change(got[name].get(metric), gb.get(metric)) if metric in tgt else None
-            row += [cell(study), cell(twin) if started or metric not in tgt else "no start"]
-        lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines)
-
-
 def validate(out_dir: Path, quick: bool = False, update_reference: bool = False, log=print,
              force: bool = False) -> list[Check]:
     from twin import outdir
@@ -228,6 +201,7 @@ def validate(out_dir: Path, quick: bool = False, update_reference: bool = False,
         log(f"  running {fn.__name__.strip('_')} ...")
         got = fn()
         checks.extend(got if isinstance(got, list) else [got])
+    from twin.workflows.calibrate.structure import against_baseline
     log("  running calibration ...")
     sp, runs = _calibration_runs()
     checks.extend(_calibration(sp, runs))
