@@ -21,9 +21,9 @@ value for |x| < ``TANH_EXACT`` (:func:`map_tanh_input`), beyond it both are ±1 
 limited_by)``; ``error`` is 0 or one of ``ERR_*`` (the inputs it cannot use: a bus voltage that is
 not positive, a speed beyond a motor's field-weakening limit in the limit search, a non-finite
 input of the search), and then the state is left as it was. ``limited_by`` is a bit mask of the
-limits the commands sat at in this sample: bit k-1 for ``LIMITED_BY[k]`` (:func:`limit_names`). The
-battery's limit search names one constraint, the first active (net, per motor); either envelope's
-bit is set beside it when that envelope clipped the command.
+limits that cut the commands in this sample: bit k-1 for ``LIMITED_BY[k]`` (:func:`limit_names`).
+The battery's limit search names one constraint, the first active (net, per motor); either
+envelope's bit is set beside it when that envelope clipped BC's command first.
 """
 from __future__ import annotations
 
