@@ -74,6 +74,12 @@ class Result:
             margin = m["tds_stop_margin_deg"]
             where = f"{margin:.1f}° short of its end stop" if margin > 0 else f"{-margin:.1f}° into its end stop"
             lines.append(f"damper        twist peak {m['tds_twist_peak_deg']:.1f}° ({where})")
+        log = self.ecu_log
+        if log and "limits_mask" in log:
+            from .metrics import limits_binding_spans
+            spans = limits_binding_spans(log["t"], log["limits_mask"])
+            cut = ", ".join(f"{k.replace('_', ' ')} {n} samples ({a:.2f}–{b:.2f} s)" for k, (n, a, b) in spans.items())
+            lines.append(f"limits        {cut or 'none cut a motor command'}")
         if m.get("solver_retry"):
             fix = ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {str(v).lower()}"
                             for k, v in m["solver_retry"]["with"].items())

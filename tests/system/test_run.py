@@ -54,6 +54,19 @@ def test_damper_swing_metrics(baseline_result):
     assert "damper        twist peak" in baseline_result.summary()
 
 
+def test_summary_names_the_limits_that_cut_and_when(baseline_result):
+    """MG1 cranks at its envelope (the brief: BC asks it for more than 96 N·m for much of the
+    crank) and nothing else cuts at the baseline; the summary gives the samples and the span, which
+    lies inside the crank."""
+    m = baseline_result.metrics
+    n = m["limits_binding_samples"]["mg1_envelope"]
+    assert set(m["limits_binding_samples"]) == {"mg1_envelope"}
+    line = next(x for x in baseline_result.summary().splitlines() if x.startswith("limits"))
+    assert line.startswith(f"limits        mg1 envelope {n} samples (")
+    a, b = (float(x) for x in line.split("(")[1].rstrip(" s)").split("–"))
+    assert m["t0"] < a < b <= m["tf"] + 0.005 and n > 0.5 * (m["tf"] - m["t0"]) / 1e-3     # printed to 10 ms
+
+
 def test_motor_torques_stay_in_envelope(baseline_result):
     s = baseline_result.series
     assert np.max(np.abs(s["T_mg1_Nm"])) <= 96.0 * (1 + 1e-5)      # PMSM equations give 96.00002
