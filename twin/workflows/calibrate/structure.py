@@ -49,10 +49,11 @@ def against_baseline(targets: dict, got: dict, base: str = "cold") -> str:
 
 
 def runs(common: dict, workers: int | None = None) -> tuple[dict, dict]:
-    """(targets, {target: metrics}) with ``common`` applied to every target's run."""
+    """(targets, {target: metrics}) with ``common`` applied to every target's run (the ordering-only
+    targets B-I included: hevtwin validate checks the orderings on the same runs)."""
     from twin import api
     api.load_scenario(BASE_SCENARIO, common)          # a bad key or value: one clear error, no runs
-    targets = {name: t for name, t in spec()["targets"].items() if {"j_max", "t_start"} & set(t)}
+    targets = spec()["targets"]
     jobs = [(name, {**common, **t.get("overrides", {})}) for name, t in targets.items()]
     with ProcessPoolExecutor(workers) as ex:
         got = dict(ex.map(_evaluate, jobs))

@@ -99,15 +99,6 @@ def _convergence() -> Check:
                  f"j_max {100 * dj:.2f} %, t_start {1e3 * dt:.1f} ms", "< 2 %, <= 1 ms")
 
 
-def _calibration_runs() -> tuple[dict, dict]:
-    """The calibration spec and each target's run metrics {target: metrics}."""
-    from twin import api
-    from twin.workflows.calibrate.calibration import spec
-    sp = spec()
-    return sp, {name: api.run(api.load_scenario(BASELINE, tgt.get("overrides", {}))).metrics
-                for name, tgt in sp["targets"].items()}
-
-
 def _calibration(sp: dict, got: dict) -> list[Check]:
     out = []
     for name, tgt in sp["targets"].items():
@@ -201,15 +192,16 @@ def validate(out_dir: Path, quick: bool = False, update_reference: bool = False,
         log(f"  running {fn.__name__.strip('_')} ...")
         got = fn()
         checks.extend(got if isinstance(got, list) else [got])
-    from twin.workflows.calibrate.structure import against_baseline
+    from twin.workflows.calibrate import structure
+    from twin.workflows.calibrate.calibration import spec
     log("  running calibration ...")
-    sp, runs = _calibration_runs()
-    checks.extend(_calibration(sp, runs))
+    targets, runs = structure.runs({})
+    checks.extend(_calibration(spec(), runs))
     log("  running regression ...")
     checks.extend(_regression(out_dir, quick, update_reference))
     outdir.write_text(out_dir / "validation.json", json.dumps(
         {"wall_s": time.perf_counter() - t0, "checks": [asdict(c) for c in checks]}, indent=2) + "\n")
-    outdir.write_text(out_dir / "validation.md", table(checks) + "\n\n" + against_baseline(sp["targets"], runs) + "\n")
+    outdir.write_text(out_dir / "validation.md", table(checks) + "\n\n" + structure.against_baseline(targets, runs) + "\n")
     return checks
 
 
