@@ -21,7 +21,7 @@ import json
 import os
 import tempfile
 from contextlib import contextmanager
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Iterable, Iterator
 
 from .errors import OutputError
@@ -62,6 +62,17 @@ def _forbidden(path: Path) -> str | None:
     if path == Path.home().resolve():
         return "is the home directory"
     return None
+
+
+def results_name(stem: str, overrides: dict | None = None) -> str:
+    """The default results folder's name of a scenario or spec file ``stem`` run with ``overrides``
+    (--set): the stem alone without overrides, else the stem and a short hash of the overrides, so
+    runs of one file with different overrides never share (and overwrite) one folder."""
+    if not overrides:
+        return stem
+    import hashlib
+    blob = json.dumps(overrides, sort_keys=True, default=str).encode()
+    return f"{stem}-{hashlib.sha256(blob).hexdigest()[:8]}"
 
 
 def check_creatable(path: Path, shown: Path, option: str = "--out") -> None:
@@ -106,13 +117,27 @@ def _foreign_entries(folder: Path) -> list[str]:
                   and not (e.is_dir() and (e / MANIFEST).is_file()))
 
 
+def _written_by_us(real: Path, name: str, top: set[str]) -> bool:
+    """Whether hevtwin wrote ``real/name``: the nearest manifest on its path (a subfolder claimed
+    as a results folder of its own, else ``real``'s, ``top``) lists it."""
+    parts = PurePosixPath(name).parts
+    for k in range(len(parts) - 1, 0, -1):
+        sub = real.joinpath(*parts[:k])
+        if (sub / MANIFEST).is_file():
+            return PurePosixPath(*parts[k:]).as_posix() in (read_manifest(sub) or set())
+    return name in top
+
+
 def claim(path: str | Path, force: bool = False, names: Iterable[str] = (), option: str = "--out",
-          create: bool = True) -> Path:
+          create: bool = True, subfolders: Iterable[str] = ()) -> Path:
     """Check ``path`` as an output folder before any work; returns its absolute path.
 
-    ``names``: files the command will write (relative paths), checked against foreign files of the
-    same name up front. ``create``: make the folder (with its manifest) now; otherwise only check
-    that it can be made. Raises OutputError (one line) on any problem."""
+    ``names``: every file the command will write (relative paths, subfolders included), checked
+    against foreign files of the same name up front. ``subfolders``: folders inside it that the
+    command claims later as results folders of their own (a search's ``robustness/``): each is
+    checked now as this folder is (a file in its place, or a folder of files hevtwin did not write
+    without ``force``, is refused). ``create``: make the folder (with its manifest) now; otherwise
+    only check that it can be made. Raises OutputError (one line) on any problem."""
     shown = Path(path)
     if str(path).strip() == "":
         raise OutputError(f"{option}: empty path")
@@ -133,15 +158,33 @@ def claim(path: str | Path, force: bool = False, names: Iterable[str] = (), opti
                 raise OutputError(f"{option} {shown}: folder holds files hevtwin did not write ({listed}); "
                                   f"choose another {option}, or --force to add results beside them")
             ours = set()
+        for sub in subfolders:
+            _check_subfolder(real / sub, shown, sub, force, option)
         for n in names:
-            if n not in ours and ((real / n).is_file() or (real / n).is_symlink()):
+            p = real / n
+            if (p.is_file() or p.is_symlink()) and not _written_by_us(real, n, ours):
                 raise OutputError(f"{option} {shown}: {n} exists and was not written by hevtwin; "
                                   f"choose another {option}")
+            for parent in PurePosixPath(n).parents:
+                if str(parent) != "." and (real / parent).is_file():
+                    raise OutputError(f"{option} {shown}: {parent} is a file, where hevtwin writes a folder; "
+                                      f"choose another {option}")
     else:
         check_creatable(real, shown, option)
     if create:
         make(folder)
     return folder
+
+
+def _check_subfolder(sub: Path, shown: Path, name: str, force: bool, option: str) -> None:
+    if sub.exists() and not sub.is_dir():
+        raise OutputError(f"{option} {shown}: {name} is a file, where hevtwin writes a folder; choose another {option}")
+    if sub.is_dir() and read_manifest(sub) is None and not force:
+        foreign = _foreign_entries(sub)
+        if foreign:
+            listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise OutputError(f"{option} {shown}: {name}/ holds files hevtwin did not write ({listed}); "
+                              f"choose another {option}, or --force to add results beside them")
 
 
 def make(folder: str | Path) -> Path:

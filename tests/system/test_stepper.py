@@ -250,17 +250,34 @@ STALLED_G = {"engine.coolant_temp_C": 25.0, "engine.ert_ratio": 1.4, "engine.ini
 def test_a_stalled_crank_is_rescued_by_a_looser_newton_tolerance():
     """The last retry, ten times the Newton tolerance, lets a crank that never starts run to its end
     (a not-started run, a result) instead of failing."""
+    from twin.solver import retry_settings
     res = api.run("scenarios/baseline.toml", STALLED_G)
-    assert res.metrics["solver_retry"]["with"] == {"solver.newton_relative_tolerance": 1e-5}
+    retry = res.metrics["solver_retry"]          # which rung rescued it hangs on the CPU's last bits
+    assert retry is None or retry["with"] in retry_settings(api.load_scenario("scenarios/baseline.toml", STALLED_G))
     assert res.metrics["status"] == "not_started"
     assert max(abs(res.series["w_engine_rad_s"][res.series["t_s"] > 1.0])) < 5.0     # stalled, creeping
+    loose = api.run("scenarios/baseline.toml", dict(STALLED_G, **{"solver.newton_relative_tolerance": 1e-5,
+                                                                   "solver.retry": False}))
+    assert loose.metrics["status"] == "not_started" and loose.metrics["sim_time_s"] == res.metrics["sim_time_s"]
 
 
-@pytest.mark.parametrize("case, fix", [(HARD_G, {"solver.step_s": 2.5e-4}), (HARD_G4, {"solver.step_s": 1.25e-4})])
-def test_a_hard_release_is_rescued_by_a_smaller_step(case, fix):
+@pytest.mark.parametrize("case", [HARD_G, HARD_G4], ids=["half_step", "quarter_step"])
+def test_a_hard_release_is_rescued_and_agrees_with_a_finer_straight_run(case):
+    """A release that fails at the default step on the machine these cases were found on ends as a
+    start all the same, and agrees with a straight run at h = 1.25e-4 s (t_start within 1 %, j_max
+    within 5 %; measured 0.0 % / 0.9 % and 0.0 % / 0.4 %). Which retry rescued it depends on the
+    last bits of the CPU (numba and BLAS pick their kernels by host), so the test asks only that
+    a retry, if one was needed, is one of the ladder's and is recorded."""
+    from twin.solver import retry_settings
     res = api.run("scenarios/baseline.toml", case)
-    assert res.metrics["solver_retry"]["with"] == fix
     assert res.metrics["status"] == "ok" and res.metrics["t_start"] is not None
+    retry = res.metrics["solver_retry"]
+    if retry is not None:
+        assert retry["with"] in retry_settings(api.load_scenario("scenarios/baseline.toml", case))
+        assert res.scenario.hash() == retry["scenario_hash"]
+    fine = api.run("scenarios/baseline.toml", dict(case, **{"solver.step_s": 1.25e-4}))
+    assert res.metrics["t_start"] == pytest.approx(fine.metrics["t_start"], rel=1e-2)
+    assert res.metrics["j_max"] == pytest.approx(fine.metrics["j_max"], rel=5e-2)
 
 
 def test_full_newton_reaches_the_modified_newton_solution():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 import tomllib
 import urllib.error
@@ -276,7 +277,8 @@ def test_server_supersedes_stale_runs_and_reports_failures():
         assert s_fast["reference_state"] == "done" and s_fast["latest"] == fast
 
         bad = _wait(url, _post(url, {"solver": {"integrator": "rk44", "step_s": 5e-5}}))
-        assert bad["state"] == "failed" and "diverged" in bad["error"] and "t = " in bad["error"]
+        # one of two divergence checks catches it first, by the CPU's last bits: either names the time
+        assert bad["state"] == "failed" and re.search(r"(diverged|non-finite) at t = \d+\.\d+ s", bad["error"])
         invalid = _wait(url, _post(url, {"solver": {"step_s": 1e-3, "control_sample_s": 5e-4}}))
         assert invalid["state"] == "failed" and "shorter than the step" in invalid["error"]
         unknown = _wait(url, _post(url, {"scenario": {"battery.soc_pct": 50}}))

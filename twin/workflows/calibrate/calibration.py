@@ -196,13 +196,14 @@ class Objective:
 
 def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start: int = 40,
               maxfev: int = 25, write: bool = True, log=print, fd_step: float = 0.03,
-              history: Path | None = Path("results") / "calibration" / "history.jsonl",
+              history: Path | None = None,
               finish_from: Path | None = None) -> dict:
     """Fit the declared parameters: a Latin-hypercube global start (``n_start`` points plus the
     current values), then a bounded trust-region least-squares refinement (scipy's
     ``least_squares``, forward-difference Jacobians whose points run in parallel) from the best
-    start point. Every evaluation is appended to ``history`` (JSON lines) as it finishes, so an
-    interrupted calibration loses nothing it computed. The record holds, per target, the value
+    start point. Every evaluation is appended to ``history`` (JSON lines, a file in a folder the
+    caller claimed; None: no log) as it finishes, so an interrupted calibration loses nothing it
+    computed. The record holds, per target, the value
     achieved and its error, and the identifiability table: the Jacobian of every target's
     relative error with respect to every parameter over its full range, at the fit, with its
     singular values and condition number.
@@ -234,7 +235,6 @@ def calibrate(path: Path = CALIBRATION_FILE, workers: int | None = None, n_start
     workers = workers or mp.cpu_count()
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
         if history is not None:
-            history.parent.mkdir(parents=True, exist_ok=True)
             log(f"evaluations logged to {history}")
         fit = sp.get("fit", {})
         loss, f_scale = str(fit.get("loss", "linear")), float(fit.get("f_scale", 1.0))

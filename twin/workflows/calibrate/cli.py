@@ -1,15 +1,32 @@
-"""``hevtwin calibrate [--workers N] [--starts N] [--maxfev N] [--dry-run] [--finish-from HISTORY]``."""
+"""``hevtwin calibrate [--workers N] [--starts N] [--maxfev N] [--out DIR] [--dry-run] [--finish-from HISTORY]``.
+
+The evaluations are logged to ``DIR/history.jsonl`` (default ``results/calibration``), a folder
+claimed before any run as every output folder is (twin/outdir.py); ``--dry-run`` writes nothing
+at all: no history, no calibration file, no record."""
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
+
+HISTORY = "history.jsonl"
 
 
 def cmd_calibrate(args) -> int:
     from twin.workflows.calibrate.calibration import CALIBRATION_FILE, calibrate
     from twin.workflows.calibrate.record import calibration_report, identifiability_markdown
+    from twin import outdir
+    from twin.errors import OutputError
+    history = None
+    if not args.dry_run:         # checked before any run; a dry run writes nothing
+        if not os.access(CALIBRATION_FILE, os.W_OK):
+            raise OutputError(f"{CALIBRATION_FILE}: cannot write the fitted values there (read-only); "
+                              "use --dry-run to fit and print only")
+        folder = outdir.claim(args.out, force=args.force, names=(HISTORY,))
+        history = folder / HISTORY
+        outdir.adopt(history)
     out = calibrate(workers=args.workers, n_start=args.starts, maxfev=args.maxfev, write=not args.dry_run,
-                    log=lambda s: print(s, file=sys.stderr),
+                    log=lambda s: print(s, file=sys.stderr), history=history,
                     finish_from=Path(args.finish_from) if args.finish_from else None)
     rec = out["record"]
     print(f"calibrated {len(out['values'])} parameters in {rec['evaluations']} evaluations "
@@ -34,7 +51,10 @@ def add_subcommand(sub) -> None:
     c.add_argument("--starts", type=int, default=40, metavar="N", help="Latin-hypercube start points (40)")
     c.add_argument("--maxfev", type=int, default=25, metavar="N",
                    help="least-squares steps after the start (25; each costs one Jacobian)")
-    c.add_argument("--dry-run", action="store_true", help="fit and print, but do not write the file")
+    c.add_argument("--out", default=str(Path("results") / "calibration"), metavar="DIR",
+                   help="folder of the evaluation log history.jsonl (default results/calibration)")
+    c.add_argument("--force", action="store_true", help="write into a folder that holds files hevtwin did not write")
+    c.add_argument("--dry-run", action="store_true", help="fit and print; write nothing (no log, no file)")
     c.add_argument("--finish-from", metavar="HISTORY",
                    help="no search: take the best evaluation of an interrupted calibration's history "
                         "(JSON lines), compute its identifiability table and write the record")

@@ -17,7 +17,8 @@ def cmd_modes(args) -> int:
     from . import report
     overrides = dict(parse_override(s) for s in args.set or [])
     sc = Scenario.from_file(args.scenario).with_overrides(overrides)
-    out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem / "modes"
+    out = Path(args.out) if args.out else Path("results") / outdir.results_name(Path(args.scenario).stem,
+                                                                                 overrides) / "modes"
     out = outdir.claim(out, force=args.force, names=report.FILES)
     run = api.run(sc)
     a = M.analyse(sc, run)

@@ -58,13 +58,14 @@ from typing import Any, TextIO
 
 from twin import outdir
 from twin.errors import HevtwinError
-from twin.workflows.runs.batch import Run, claim_out, execute_runs, finished_cells, folder_locked, make_run
+from twin.workflows.runs.batch import Run, execute_runs, finished_cells, folder_locked, make_run
 from twin.workflows.runs.factors import (Factor, base_scenario, fail, option_int, parse_factors, positive_int,
                                          read_spec, section, string_list)
 from twin.workflows.runs.progress import Progress
 from twin.workflows.runs.table import POINT_KEY, TABLE, read_table
 
 from . import robustness
+from .per_point import FOLDER as per_point_folder
 from .per_point import OUT_NAMES as per_point_names
 from .per_point import run_per_point
 from .search import (_distribution, _finished, _requeue_interrupted, make_study, place_in_generation, seed,  # noqa: F401
@@ -289,8 +290,33 @@ class OptimizeSummary:
                 + (f"\nmap     {self.per_point_report}" if self.per_point_report else ""))
 
 
-def default_out(spec_path: str | Path) -> Path:
-    return Path("results") / "optimize" / Path(spec_path).stem
+def default_out(spec_path: str | Path, overrides: dict | None = None) -> Path:
+    """results/optimize/<file name>, with a short hash of the --set overrides when there are any."""
+    from twin.outdir import results_name
+    return Path("results") / "optimize" / results_name(Path(spec_path).stem, overrides)
+
+
+def search_files() -> tuple[str, ...]:
+    """What one search writes into its folder (the single search's, and each point's under per_point/)."""
+    from .report import FIG           # (the report module imports matplotlib: only when needed)
+    return TABLE, STORAGE, TRIALS_TABLE, COMPARE_TABLE, BEST_SCENARIO, "report.md", "report.html", FIG
+
+
+def planned_files(spec: OptimizeSpec, per_point: bool) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Every file the command writes (subfolders included) and the subfolders it claims as results
+    folders of their own, known before any run: a user's file or folder in their way is refused
+    up front (twin/outdir.claim), not after the search."""
+    names, subfolders = list(search_files()), []
+    if spec.robustness is not None:
+        names.append(f"{robustness.FOLDER}/{TABLE}")
+        subfolders.append(robustness.FOLDER)
+    if per_point:
+        names += [*per_point_names, f"{per_point_folder}/{TABLE}"]
+        subfolders.append(per_point_folder)
+        for p in spec.points:
+            names += [f"{per_point_folder}/{p}/{f}" for f in search_files()]
+            subfolders.append(f"{per_point_folder}/{p}")
+    return tuple(names), tuple(subfolders)
 
 
 def run_optimize(path: str | Path, out: str | Path | None = None, workers: int | None = None,
@@ -306,9 +332,9 @@ def run_optimize(path: str | Path, out: str | Path | None = None, workers: int |
     if per_point and storage is not None:
         raise HevtwinError("optimize --per-point runs its searches in its own folder: it does not take --storage")
     spec = load_spec(path, overrides, trials, batch)
-    out = claim_out(out if out is not None else default_out(path), force,
-                    (TABLE, STORAGE, TRIALS_TABLE, COMPARE_TABLE, BEST_SCENARIO, "report.md", "report.html")
-                    + (per_point_names if per_point else ()))
+    names, subfolders = planned_files(spec, per_point)
+    out = outdir.claim(out if out is not None else default_out(path, overrides), force=force, names=names,
+                       subfolders=subfolders)
     with folder_locked(out, progress):        # one search per output folder (--storage: one folder per worker)
         summary = _search(spec, out, workers, scheduler, resume, storage, evaluator, progress, t_wall)
         if per_point:

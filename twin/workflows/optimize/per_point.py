@@ -68,7 +68,9 @@ def run_per_point(spec, out: Path, summary, trials: int, workers, scheduler, res
     found: dict[str, bool] = {}
     for p in spec.points:
         sub = point_spec(spec, p, hardware, single, trials)
-        folder = outdir.claim(out / FOLDER / p, names=("results.csv", "optuna.db", "trials.csv", "report.md"))
+        # every file and subfolder here was checked before any run, with the command's --force
+        # (optimize.planned_files); force=True only lets the claim add the subfolder's manifest
+        folder = outdir.claim(out / FOLDER / p, force=True)
         s = search(sub, folder, workers, scheduler, resume, None, evaluator, progress, time.perf_counter())
         found[p] = s.best is not None
         rows[p] = {**single, **(s.best or {})}
@@ -76,7 +78,7 @@ def run_per_point(spec, out: Path, summary, trials: int, workers, scheduler, res
     map_path = outdir.write_text(out / MAP_FILE, ecu_map.dumps(
         keys, rows, f"ECU start map of {spec.title} (hevtwin optimize --per-point)", _shown(spec.path)))
     # validation: A–I again, the map read by the ECU, beside the single setting and the references
-    vfolder = outdir.claim(out / FOLDER, names=("results.csv",))
+    vfolder = outdir.claim(out / FOLDER, force=True)           # checked up front, as above
     items = [(name, name, settings) for name, settings in spec.compare.items()]
     items += [(SINGLE, SINGLE, dict(best)), (MAP, MAP, {**hardware, ecu_map.MAP_KEY: str(map_path.resolve())})]
     bar = Progress(len(items) * spec.runs_per_trial, progress)

@@ -69,7 +69,7 @@ class SettingSpread:
 def evaluate(spec, rs: RobustnessSpec, out: Path, items, evaluator_cls, **kw) -> dict[str, SettingSpread]:
     """Run ``items`` [(name, name, settings)] at every point and draw; each setting's spread."""
     rspec = dataclasses.replace(spec, uncertain=rs.factors, draws=rs.draws, robust_seed=rs.seed)
-    folder = outdir.claim(out / FOLDER, names=("results.csv",))
+    folder = outdir.claim(out / FOLDER, force=True)     # checked before any run (optimize.planned_files)
     ev = evaluator_cls(rspec, folder, **kw)
     end = float(spec.base["simulation.end_time_s"])
     result = {}

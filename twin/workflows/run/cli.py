@@ -23,12 +23,12 @@ def _progress_printer():
 
 def cmd_run(args) -> int:
     from twin.figure_workers import FigureWorkers
-    from twin.outdir import claim
+    from twin.outdir import claim, results_name
     from twin.result import Result, _jsonable
     from twin.scenario import Scenario, parse_override
     overrides = dict(parse_override(s) for s in args.set or [])
     sc = Scenario.from_file(args.scenario).with_overrides(overrides)
-    out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem
+    out = Path(args.out) if args.out else Path("results") / results_name(Path(args.scenario).stem, overrides)
     claim(out, force=args.force, names=Result.FILES, create=False)    # before the run: one line, exit 2
     # two figure processes import matplotlib while this one imports the solver and simulates:
     # one forked now, one once the imports are done (each overlaps one phase on the second core)

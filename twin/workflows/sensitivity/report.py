@@ -270,6 +270,17 @@ def short_paragraph(spec, outcomes: list) -> str | None:
     return text
 
 
+def figure_name(method: str, output: str) -> str:
+    return f"{method}_{output}.png"
+
+
+def planned_files(spec, methods) -> tuple[str, ...]:
+    """Every file the report writes (before any run, so a user's file of the same name is refused
+    up front: twin/outdir.claim)."""
+    return ("report.md", "report.html") + tuple(f"{FIG_DIR}/{figure_name(m, o)}" for m in methods
+                                                for o in spec.outputs)
+
+
 def write_report(out: Path, spec, outcomes: list, rows: list[dict]) -> Path:
     figs = out / FIG_DIR
     outdir.retire(out, under=FIG_DIR)          # the figures of an earlier report (only files hevtwin wrote)
@@ -299,7 +310,7 @@ def write_report(out: Path, spec, outcomes: list, rows: list[dict]) -> Path:
     for o in outcomes:
         if not o.indices:
             continue
-        name = f"{o.method}_{o.output}.png"
+        name = figure_name(o.method, o.output)
         if o.method == "morris":
             morris_figure(o, _unit(o.output), figs / name)
         else:

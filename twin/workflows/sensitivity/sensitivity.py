@@ -291,8 +291,10 @@ class SensitivitySummary:
                 f"folder  {self.out}\nreport  {self.report}")
 
 
-def default_out(spec_path: str | Path) -> Path:
-    return Path("results") / "sensitivity" / Path(spec_path).stem
+def default_out(spec_path: str | Path, overrides: dict | None = None) -> Path:
+    """results/sensitivity/<file name>, with a short hash of the --set overrides when there are any."""
+    from twin.outdir import results_name
+    return Path("results") / "sensitivity" / results_name(Path(spec_path).stem, overrides)
 
 
 def run_sensitivity(path: str | Path, out: str | Path | None = None, workers: int | None = None,
@@ -307,8 +309,9 @@ def run_sensitivity(path: str | Path, out: str | Path | None = None, workers: in
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
     spec = load_spec(path, overrides, methods, trajectories, sobol_n)
     designs, runs = expand(spec)
-    out = claim_out(out if out is not None else default_out(path), force,
-                    (TABLE, SAMPLE_TABLE, INDICES_TABLE, "report.md", "report.html"))
+    from .report import planned_files
+    out = claim_out(out if out is not None else default_out(path, overrides), force,
+                    (TABLE, SAMPLE_TABLE, INDICES_TABLE) + planned_files(spec, designs))
     with folder_locked(out, progress):        # one run per output folder
         write_sample(out / SAMPLE_TABLE, spec, designs)
         rows, executed, reused = execute_runs(runs, out / TABLE, workers=workers, scheduler=scheduler,

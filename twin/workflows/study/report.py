@@ -26,6 +26,19 @@ def _range(vals: list[float], spec: str) -> tuple[str, str]:
     return f"{min(vals):{spec}} – {max(vals):{spec}}", f"{max(vals) - min(vals):{spec}}"
 
 
+def figure_name(spec_name: str, factor: str) -> str:
+    """The file under ``figures/`` of one study's factor (its sweep or its variants)."""
+    return f"{_slug(spec_name)}__{_slug(factor)}.png"
+
+
+def planned_files(runs) -> tuple[str, ...]:
+    """Every file the report writes into the folder, from the expanded runs (before any runs, so a
+    user's file of the same name is refused up front: twin/outdir.claim)."""
+    sections = dict.fromkeys((r.study, r.factor) for r in runs)
+    return ("report.md", "report.html", "versions.json") + tuple(
+        f"{FIG_DIR}/{figure_name(study, factor)}" for study, factor in sections)
+
+
 def _overrides_text(ov: dict) -> str:
     return ", ".join(f"`{k} = {json.dumps(v)}`" for k, v in ov.items()) or "none"
 
@@ -92,7 +105,7 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
         for sp, factor, frows in sections:
             if sp is not spec:
                 continue
-            name = f"{_slug(spec.name)}__{_slug(factor)}.png"
+            name = figure_name(spec.name, factor)
             if factor == "variant":
                 _variant_section(doc, spec, frows, fig_dir / name, figures)
             else:

@@ -42,7 +42,7 @@ from typing import Any, TextIO
 
 from twin.errors import HevtwinError, ScenarioError
 from twin.scenario import SCHEMA, Scenario, _flatten, read_toml, validate_key
-from twin.workflows.runs.batch import Run, claim_out, execute_runs, folder_locked, make_run
+from twin.workflows.runs.batch import BATCH_FILES, Run, claim_out, execute_runs, folder_locked, make_run
 from twin.workflows.runs.executors import default_workers
 from twin.workflows.runs.factors import check_top_keys, fail as _fail
 from twin.workflows.runs.table import POINT_KEY, TABLE
@@ -244,8 +244,10 @@ class StudySummary:
                 f"table   {self.table}\nreport  {self.report}")
 
 
-def default_out(study_path: str | Path) -> Path:
-    return Path("results") / "studies" / Path(study_path).stem
+def default_out(study_path: str | Path, overrides: dict | None = None) -> Path:
+    """results/studies/<file name>, with a short hash of the --set overrides when there are any."""
+    from twin.outdir import results_name
+    return Path("results") / "studies" / results_name(Path(study_path).stem, overrides)
 
 
 def run_study(path: str | Path, out: str | Path | None = None, workers: int | None = None,
@@ -260,7 +262,9 @@ def run_study(path: str | Path, out: str | Path | None = None, workers: int | No
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
     study = load_study(path, overrides)
     runs = expand(study)
-    out = claim_out(out if out is not None else default_out(path), force)
+    from .report import planned_files
+    out = claim_out(out if out is not None else default_out(path, overrides), force,
+                    BATCH_FILES + (planned_files(runs) if report else ()))
     with folder_locked(out, progress):        # a second study on this folder stops here, one line
         table = out / TABLE
         final, executed, reused = execute_runs(runs, table, workers=workers, scheduler=scheduler, resume=resume,
