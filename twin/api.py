@@ -8,13 +8,8 @@
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Callable
-
-import numpy as np
-
-from bodies import tds
 
 from . import metrics, parameters
 from .result import Result, build_series
@@ -45,7 +40,7 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
     m.update(status=raw.status, message=raw.message, sim_time_s=raw.sim_time_s, wall_s=raw.wall_s,
              real_time_factor=raw.sim_time_s / raw.wall_s if raw.wall_s > 0 else float("inf"),
              scenario_hash=requested_hash, models=raw.models, ignored_keys=raw.ignored_keys)
-    m["engine_accel_at_ignition_rad_s2"] = _accel_before(t, raw.series["w_engine"], m["tf"], 0.02)
+    m["engine_accel_at_ignition_rad_s2"] = metrics.accel_before(t, raw.series["w_engine"], m["tf"], 0.02)
     m["electrical"] = raw.electrical
     m["engine"] = raw.engine
     m["limits_active_samples"] = raw.models.pop("limited_samples", {})
@@ -53,24 +48,6 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
     m["solver_retry"] = raw.retry and {**raw.retry, "scenario_hash": sc.hash()}
     info = {"stage_start_s": raw.stage_start_s, "ignored_keys": raw.ignored_keys}
     series = build_series(raw, p, j)
-    lo, hi = m["jerk_window_s"]
-    w = (series["t_s"] >= lo) & (series["t_s"] <= hi)
-    # the TI shaft torque: what a bench's torque flange between ring side and dyno measures
-    m["ti_torque_ptp_Nm"] = float(np.ptp(series["T_ti_shaft_Nm"][w])) if w.any() else None
-    # how far the damper swung in the same window, and how close that came to its end stop
-    # (the slow cranks' jerk hinges on whether the swing reaches the stop: docs/diagnosis.md)
-    peak, margin = tds.twist_peak_and_stop_margin_rad(series["tds_twist_rad"][w], p.tds) if w.any() \
-        else (None, None)
-    m["tds_twist_peak_deg"] = None if peak is None else math.degrees(peak)
-    m["tds_stop_margin_deg"] = None if margin is None else math.degrees(margin)
+    m.update(metrics.driveline_metrics(series, m["jerk_window_s"], p.tds))
+    m.update(metrics.jerk_events(series, m, p, sc["engine.initial_crank_angle_deg"], raw.ecu_log))
     return Result(scenario=sc, metrics=m, series=series, ecu_log=raw.ecu_log, info=info)
-
-
-def _accel_before(t, w, t_end, span_s: float):
-    """Mean crank acceleration over the span before t_end [rad/s²] (None if the engine never fired):
-    how decisively the engine was still speeding up when it reached the ignition speed."""
-    import numpy as np
-    if t_end is None:
-        return None
-    w_end, w_start = np.interp([t_end, t_end - span_s], t, w)
-    return float((w_end - w_start) / span_s)

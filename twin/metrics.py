@@ -31,6 +31,7 @@ import numpy as np
 from controllers.ecu_kernel import LIMITED_BY
 from controllers.sequencer import CRANK, ECVT, RELEASE
 
+from . import jerk_events as _events
 from .butterworth import butter2, filtfilt
 from .comfort import comfort_metrics
 
@@ -101,3 +102,40 @@ def limits_binding_spans(t_s, limits_mask) -> dict[str, tuple[int, float, float]
         if cut.any():
             out[name] = (int(cut.sum()), float(t[cut][0]), float(t[cut][-1]))
     return out
+
+
+def accel_before(t, w, t_end, span_s: float):
+    """Mean crank acceleration over the span before t_end [rad/s²] (None if the engine never fired):
+    how decisively the engine was still speeding up when it reached the ignition speed."""
+    if t_end is None:
+        return None
+    w_end, w_start = np.interp([t_end, t_end - span_s], t, w)
+    return float((w_end - w_start) / span_s)
+
+
+def driveline_metrics(series: dict, window_s, tds_params: dict) -> dict:
+    """Over the jerk window: the TI shaft torque's peak-to-peak (what a bench's torque flange
+    between ring side and dyno measures), and the damper's largest swing with its margin to the
+    end stop (the slow cranks' jerk hinges on whether the swing reaches the stop)."""
+    from bodies import tds
+    lo, hi = window_s
+    w = (series["t_s"] >= lo) & (series["t_s"] <= hi)
+    if not w.any():
+        return {"ti_torque_ptp_Nm": None, "tds_twist_peak_deg": None, "tds_stop_margin_deg": None}
+    peak, margin = tds.twist_peak_and_stop_margin_rad(series["tds_twist_rad"][w], tds_params)
+    return {"ti_torque_ptp_Nm": float(np.ptp(series["T_ti_shaft_Nm"][w])),
+            "tds_twist_peak_deg": math.degrees(peak), "tds_stop_margin_deg": math.degrees(margin)}
+
+
+def jerk_events(series: dict, m: dict, p, ica_deg: float, ecu_log: dict) -> dict:
+    """The largest |jerk| per phase of the start with its time and cause (twin/jerk_events.py):
+    ``jerk_phases`` (a list, in phase order) and ``j_max_phase`` (the phase that sets j_max)."""
+    t = series["t_s"]
+    w = series["w_engine_rad_s"]
+    dt = float(np.median(np.diff(t)))
+    w_mean = lowpass(w, dt, 25.0) if 25.0 < 0.5 / dt else w      # the crank's mean speed, below its pulses
+    phases = _events.jerk_phases(
+        t, series["jerk_m_s3"], w, t_release=m["t_release"], t0=m["t0"], tf=m["tf"], t_end=m["jerk_window_s"][1],
+        ica_deg=ica_deg, twist_rad=series["tds_twist_rad"], stop_rad=p.tds["qs"], modes=_events.cranking_modes_Hz(p),
+        log_t=ecu_log["t"], limits_mask=ecu_log["limits_mask"], w_mean=w_mean)
+    return {"jerk_phases": phases, "j_max_phase": _events.setting_phase(phases)}

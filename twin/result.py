@@ -50,6 +50,12 @@ def versions() -> dict:
     return v
 
 
+def _setting_event(m: dict) -> str:
+    """', at t s in the <phase>: <cause>' of the phase whose peak is j_max (twin/jerk_events.py)."""
+    top = next((p for p in m.get("jerk_phases") or () if p["phase"] == m.get("j_max_phase")), None)
+    return "" if top is None else f"   at {top['t_s']:.3f} s, {top['phase']}: {top['event']}"
+
+
 @dataclass
 class Result:
     scenario: Scenario
@@ -64,12 +70,15 @@ class Result:
         fmt = lambda v, spec: "—" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
         lines = [
             f"status        {m['status']}{'  (' + m['message'] + ')' if m.get('message') else ''}",
-            f"j_max         {fmt(m['j_max'], '.1f')} m/s³",
+            f"j_max         {fmt(m['j_max'], '.1f')} m/s³" + _setting_event(m),
             f"t_start       {fmt(m['t_start'], '.3f')} s   (t0 = {fmt(m['t0'], '.3f')} s, tf = {fmt(m['tf'], '.3f')} s)",
             f"comfort       W_d r.m.s. {fmt(m.get('a_w_rms'), '.3f')} m/s², VDV {fmt(m.get('vdv'), '.3f')} m/s^1.75, "
             f"MTVV {fmt(m.get('mtvv'), '.3f')} m/s², peak-to-peak {fmt(m.get('a_pp'), '.2f')} m/s² (ISO 2631-1)",
             f"sim / wall    {m['sim_time_s']:.3f} s / {m['wall_s']:.3f} s   (real-time factor {m['real_time_factor']:.1f})",
         ]
+        if m.get("jerk_phases"):
+            lines.insert(2, "jerk phases   " + " · ".join(f"{p['phase']} {p['j_max']:.1f}" for p in m["jerk_phases"])
+                         + " m/s³ (largest |jerk| of each)")
         if m.get("tds_twist_peak_deg") is not None:
             margin = m["tds_stop_margin_deg"]
             where = f"{margin:.1f}° short of its end stop" if margin > 0 else f"{-margin:.1f}° into its end stop"

@@ -20,10 +20,14 @@ POINT_KEY = "operating_point.name"
 KEY_COLUMNS = ["run", "study", "factor", "value", "point", "overrides"]
 METRIC_COLUMNS = ["j_max", "t_start", "t0", "tf", "t_release", "j_rms", "a_v_initial", "a_v_min_window",
                   "jerk_filter_Hz", "sim_time_s", "a_w_rms", "mtvv", "vdv", "crest_factor", "a_pp"]
+#: the largest |jerk| of each phase of the start (twin/jerk_events.py; the causes are in metrics_other)
+PHASE_COLUMNS = {"j_release": "release", "j_breakaway": "break-away and first compression",
+                 "j_runup": "run-up to ignition", "j_ignition": "ignition and after"}
+METRIC_COLUMNS += [*PHASE_COLUMNS, "j_max_phase", "j_max_at_s"]
 TIMING_COLUMNS = ["wall_s", "sim_wall_s", "real_time_factor"]     # differ between reruns
 #: the numbers a run reports beside its columns (in metrics_other): what an output may also name
 OTHER_METRICS = ["tds_twist_peak_deg", "tds_stop_margin_deg", "ti_torque_ptp_Nm", "engine_accel_at_ignition_rad_s2"]
-OUTPUTS = [m for m in METRIC_COLUMNS if m not in ("jerk_filter_Hz", "sim_time_s")] + OTHER_METRICS
+OUTPUTS = [m for m in METRIC_COLUMNS if m not in ("jerk_filter_Hz", "sim_time_s", "j_max_phase")] + OTHER_METRICS
 RESULT_COLUMNS = ["status", "message", "error", *METRIC_COLUMNS, "metrics_other", "scenario_hash",
                   *TIMING_COLUMNS]
 COLUMNS = KEY_COLUMNS + RESULT_COLUMNS
@@ -55,8 +59,12 @@ def result_cells(outcome: dict) -> dict[str, str]:
         return cells
     cells["status"] = str(m.get("status", ""))
     cells["message"] = " ".join(str(m.get("message") or "").split())
+    phases = {p["phase"]: p for p in m.get("jerk_phases") or ()}
+    flat = {c: phases[name]["j_max"] for c, name in PHASE_COLUMNS.items() if name in phases}
+    if m.get("j_max_phase") in phases:
+        flat["j_max_at_s"] = phases[m["j_max_phase"]]["t_s"]
     for c in METRIC_COLUMNS:
-        cells[c] = cell(m.get(c))
+        cells[c] = cell(flat[c] if c in flat else m.get(c))
     cells["metrics_other"] = cell({k: v for k, v in m.items() if k not in _NAMED_METRICS})
     cells["scenario_hash"] = cell(m.get("scenario_hash"))
     cells["sim_wall_s"] = cell(m.get("wall_s"))
@@ -84,7 +92,7 @@ def _row_problem(fields: list[str]) -> str | None:
         for c in ("value", "overrides") + (("metrics_other",) if r["metrics_other"] else ()):
             json.loads(r[c])
         for c in METRIC_COLUMNS + TIMING_COLUMNS:
-            if r[c]:
+            if r[c] and c != "j_max_phase":         # the one text metric: a phase's name
                 float(r[c])
     except ValueError:
         return f"column {c} unreadable"
