@@ -12,7 +12,20 @@ from pathlib import Path
 HISTORY = "history.jsonl"
 
 
+def cmd_cv(args) -> int:
+    from twin import outdir
+    from twin.workflows.calibrate.cv import markdown, run_cv
+    out = outdir.claim(args.out_cv, force=args.force, names=("cv.json", "cv.md"))
+    results = run_cv(args.cv, args.variant, out, args.workers, log=lambda s: print(s, file=sys.stderr),
+                     n_start=args.cv_starts, maxfev=args.cv_maxfev, fold_maxfev=args.cv_fold_maxfev)
+    print(markdown(results), end="")
+    print(f"written to {out / 'cv.md'} and {out / 'cv.json'}")
+    return 0
+
+
 def cmd_calibrate(args) -> int:
+    if args.cv is not None:
+        return cmd_cv(args)
     from twin.workflows.calibrate.calibration import CALIBRATION_FILE, calibrate
     from twin.workflows.calibrate.record import calibration_report, identifiability_markdown
     from twin import outdir
@@ -58,4 +71,14 @@ def add_subcommand(sub) -> None:
     c.add_argument("--finish-from", metavar="HISTORY",
                    help="no search: take the best evaluation of an interrupted calibration's history "
                         "(JSON lines), compute its identifiability table and write the record")
+    c.add_argument("--cv", type=int, metavar="K",
+                   help="cross-validate the structural variants (scenarios/variants.toml) over K folds of the "
+                        "study's cases instead of fitting; writes cv.md and cv.json (folder: --out-cv)")
+    c.add_argument("--variant", action="append", metavar="NAME", help="with --cv: only this variant (repeatable)")
+    c.add_argument("--out-cv", default=str(Path("results") / "calibration" / "cv"), metavar="DIR",
+                   help="with --cv: its folder (default results/calibration/cv; a finished variant is kept)")
+    c.add_argument("--cv-starts", type=int, default=2, metavar="N", help="with --cv: Latin-hypercube starts of each full fit (2)")
+    c.add_argument("--cv-maxfev", type=int, default=8, metavar="N", help="with --cv: least-squares steps of each full fit (8)")
+    c.add_argument("--cv-fold-maxfev", type=int, default=4, metavar="N",
+                   help="with --cv: least-squares steps of each fold's refit, from the full fit (4)")
     c.set_defaults(func=cmd_calibrate)
