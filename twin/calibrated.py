@@ -29,3 +29,36 @@ def spec(path: Path = CALIBRATION_FILE) -> dict:
 def calibrated_values(path: Path = CALIBRATION_FILE) -> dict[str, float]:
     """{dotted data path: fitted value} of the parameters that have a value."""
     return {k: v["value"] for k, v in spec(path).get("parameters", {}).items() if "value" in v}
+
+
+#: posterior draws of the calibration parameters (hevtwin calibrate --posterior), beside the file
+POSTERIOR_FILE = CALIBRATION_FILE.with_name("posterior.csv")
+POSTERIOR_HEAD = "# Posterior draws"
+SIGMA_COLUMNS = ("sigma_j_max", "sigma_t_start")
+
+
+def is_posterior_file(path: Path) -> bool:
+    """Whether ``path`` is a posterior file hevtwin wrote (its first line says so)."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return fh.readline().startswith(POSTERIOR_HEAD)
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def posterior_draws(n: int, path: Path = POSTERIOR_FILE) -> list[dict[str, float]]:
+    """``n`` draws of the posterior file, evenly spaced through it (the same draws every time), as
+    {dotted key: value} of the calibration parameters (the discrepancy sigmas left out). A one-line
+    ScenarioError when there is no posterior file or it holds fewer draws."""
+    from .errors import ScenarioError
+    import csv
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"--posterior: no posterior file {path} (hevtwin calibrate --posterior makes it)")
+    with open(path, encoding="utf-8") as fh:
+        rows = list(csv.DictReader(line for line in fh if not line.startswith("#")))
+    if n < 1 or n > len(rows):
+        raise ScenarioError(f"--posterior {n}: need 1 to {len(rows)} draws ({path} holds {len(rows)})")
+    step = len(rows) / n
+    picks = [rows[int(step * (k + 0.5))] for k in range(n)]
+    return [{k: float(v) for k, v in r.items() if k not in SIGMA_COLUMNS} for r in picks]

@@ -79,6 +79,9 @@ class Result:
         if m.get("jerk_phases"):
             lines.insert(2, "jerk phases   " + " · ".join(f"{p['phase']} {p['j_max']:.1f}" for p in m["jerk_phases"])
                          + " m/s³ (largest |jerk| of each)")
+        if m.get("posterior"):
+            from .bands import summary_line
+            lines.insert(3, "posterior     " + summary_line(m["posterior"]))
         if m.get("tds_twist_peak_deg") is not None:
             margin = m["tds_stop_margin_deg"]
             where = f"{margin:.1f}° short of its end stop" if margin > 0 else f"{-margin:.1f}° into its end stop"

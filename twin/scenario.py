@@ -4,8 +4,8 @@ A scenario is data: what is driven (operating point, control settings,
 engine and battery state) and how it is solved. The schema below is the
 public interface of scripts and studies; every key has a default, a type,
 a range and a unit. ``[data.<component>]`` tables override numbers of the
-component data files in ``scenarios/data`` (same names, same types). The schema itself
-is twin/schema.py.
+component data files in ``scenarios/data`` (same names; their types, ranges and constraints
+are twin/data_schema.py). The schema itself is twin/schema.py.
 """
 from __future__ import annotations
 
@@ -13,19 +13,15 @@ import hashlib
 import json
 import math
 import tomllib
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 from bodies import datafile
 
-from . import ecu_map
+from . import data_schema, ecu_map
 from .errors import ScenarioError
 from .schema import OPTIONAL, SCHEMA, Field  # noqa: F401  (re-exported: the schema is the scenario's interface)
-
-
-# data-file values whose names end like this are physical magnitudes that must be > 0
-_POSITIVE_SUFFIXES = ("_kgm2", "_kg", "_m", "_mm", "_m2", "_m3", "_s", "_N_m", "_Nm_rad",
-                      "_Nm_s_rad", "_W", "_kg_m3", "_m_s2")
 
 
 def _check_value(key: str, value: Any, f: Field) -> Any:
@@ -62,31 +58,111 @@ def _flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _check_data_override(key: str, value: Any) -> Any:
+def data_field(key: str) -> data_schema.DataField:
+    """The declared type and range of a data.<component>.<key> (twin/data_schema.py); a ScenarioError
+    naming the key when there is none (no such component or key, or a whole table)."""
     _, comp, *rest = key.split(".")
-    try:
-        ref: Any = datafile.load(comp)
-    except FileNotFoundError:
-        raise ScenarioError(f"{key}: no component data file '{comp}'") from None
-    for part in rest:
-        if not isinstance(ref, dict) or part not in ref:
-            raise ScenarioError(f"{key}: unknown key in scenarios/data/{comp}.toml")
-        ref = ref[part]
-    if isinstance(ref, bool) or isinstance(value, bool):
-        if type(ref) is not type(value):
-            raise ScenarioError(f"{key}: expected {type(ref).__name__}, got {value!r}")
-        return value
-    if isinstance(ref, (int, float)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"{key}: expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ScenarioError(f"{key}: value must be finite, got {value}")
-        if rest[-1].endswith(_POSITIVE_SUFFIXES) and value <= 0:
-            raise ScenarioError(f"{key} = {value:g} must be > 0")
-        return type(ref)(value) if isinstance(ref, int) and float(value).is_integer() else value
-    if type(ref) is not type(value):
-        raise ScenarioError(f"{key}: expected {type(ref).__name__}, got {value!r}")
-    return value
+    fields = data_schema.FIELDS.get(comp)
+    if fields is None:
+        raise ScenarioError(f"{key}: no component data file '{comp}'")
+    path = ".".join(rest)
+    if path not in fields:
+        inner = [k[len(path) + 1:] for k in fields if k.startswith(path + ".")]
+        if inner:
+            raise ScenarioError(f"{key} is a table of scenarios/data/{comp}.toml: set its keys one by one "
+                                f"({', '.join(inner)})")
+        raise ScenarioError(f"{key}: unknown key in scenarios/data/{comp}.toml")
+    return fields[path]
+
+
+def _check_data_override(key: str, value: Any) -> Any:
+    """One [data.<component>] value against its declared type and range (twin/data_schema.py)."""
+    return _check_data_value(key, value, data_field(key))
+
+
+def _check_data_number(key: str, value: Any, f: data_schema.DataField) -> Any:
+    v = _check_value(key, value, f)         # a DataField reads like a schema Field: kind, lo, hi, unit
+    if f.kind is int:
+        if not v.is_integer():
+            raise ScenarioError(f"{key}: expected a whole number, got {value!r}")
+        return int(v)
+    return v
+
+
+def _check_data_value(key: str, value: Any, f: data_schema.DataField) -> Any:
+    """A data value checked (lists entry by entry) and normalised (float, int or str)."""
+    if not f.items:
+        if isinstance(value, (list, dict)):
+            raise ScenarioError(f"{key}: expected one value, got a {'list' if isinstance(value, list) else 'table'}")
+        return _check_data_number(key, value, f)
+    what = "a list of numbers" if f.items == 1 else "a table (a list of rows of numbers)"
+    unit = f" in {f.unit}" if f.unit else ""
+    if not isinstance(value, list) or (f.items == 2 and not all(isinstance(r, list) for r in value)):
+        raise ScenarioError(f"{key}: expected {what}{unit}, got {value!r}")
+    if len(value) < f.min_len:
+        raise ScenarioError(f"{key}: expected at least {f.min_len} {'entry' if f.min_len == 1 else 'entries'}, "
+                            f"got {len(value)}")
+    if f.items == 2:
+        if len({len(r) for r in value}) != 1 or not value[0]:
+            raise ScenarioError(f"{key}: every row needs the same number (> 0) of entries, got "
+                                f"{', '.join(str(len(r)) for r in value)}")
+        return [[_check_data_number(f"{key}[{i}][{j}]", x, f) for j, x in enumerate(row)]
+                for i, row in enumerate(value)]
+    out = [_check_data_number(f"{key}[{i}]", x, f) for i, x in enumerate(value)]
+    for i in range(1, len(out)):
+        if f.increasing and not out[i] > out[i - 1]:
+            raise ScenarioError(f"{key}: entries must increase, but [{i}] = {out[i]:g} follows "
+                                f"[{i - 1}] = {out[i - 1]:g}")
+    return out
+
+
+def _check_sizes(key: str, comp: str, data: dict, f: data_schema.DataField) -> None:
+    """A list with as many entries as its axis; a table with a row per entry of its first axis and
+    a column per entry of its second."""
+    got = data_schema.value(data, key)
+    shape = [len(got)] + ([len(got[0])] if f.items == 2 else [])
+    sizes = [len(data_schema.value(data, a)) for a in f.size_of]
+    if shape == sizes:
+        return
+    axes = " x ".join(f"data.{comp}.{a}" for a in f.size_of)
+    if f.items == 2:
+        raise ScenarioError(f"data.{comp}.{key} is {shape[0]} x {shape[1]}, but {axes} is {sizes[0]} x {sizes[1]}: "
+                            "a row per entry of the first axis, a column per entry of the second")
+    raise ScenarioError(f"data.{comp}.{key} has {shape[0]} entries, but {axes} has {sizes[0]}: one per entry")
+
+
+@lru_cache(maxsize=512)
+def _check_component(comp: str, layers: str) -> None:
+    """The whole component (data file, calibration, overrides as the JSON ``layers``): every key in
+    its range, then the lengths of lists against their axes, then the constraints between keys."""
+    data = Scenario({f"data.{comp}.{k}": v for k, v in json.loads(layers)["overrides"].items()}).component(comp)
+    fields = data_schema.FIELDS[comp]
+    for path, f in fields.items():
+        try:
+            v = data_schema.value(data, path)
+        except KeyError:
+            raise ScenarioError(f"data.{comp}.{path}: missing in scenarios/data/{comp}.toml") from None
+        _check_data_value(f"data.{comp}.{path}", v, f)
+    for path, f in fields.items():
+        if f.size_of:
+            _check_sizes(path, comp, data, f)
+    for c in data_schema.CONSTRAINTS.get(comp, ()):
+        msg = c.violation(data, f"data.{comp}.")
+        if msg:
+            raise ScenarioError(msg)
+
+
+def check_data(values: dict[str, Any]) -> None:
+    """Every component's data as a run of ``values`` uses it (data file, then the calibration, then
+    the [data.*] overrides): a ScenarioError naming the key and the range or the constraint.
+    Memoised on the component's calibrated and overridden values."""
+    from .calibrated import calibrated_values
+    calibrated = calibrated_values()
+    for comp in data_schema.FIELDS:
+        pre = f"data.{comp}."
+        layers = {"calibration": {k: v for k, v in calibrated.items() if k.startswith(pre)},
+                  "overrides": {k[len(pre):]: v for k, v in values.items() if k.startswith(pre)}}
+        _check_component(comp, json.dumps(layers, sort_keys=True))
 
 
 class Scenario:
@@ -107,7 +183,9 @@ class Scenario:
         values.update({k: v for k, v in calibrated_values().items() if k in SCHEMA})
         for key, value in flat.items():
             values[key] = validate_key(key, value)
-        return cls(ecu_map.apply(values, validate_key), source)
+        values = ecu_map.apply(values, validate_key)
+        check_data(values)
+        return cls(values, source)
 
     @classmethod
     def from_file(cls, path: str | Path) -> "Scenario":
@@ -118,8 +196,9 @@ class Scenario:
         values = dict(self.values)
         for key, value in overrides.items():
             values[key] = validate_key(key, value)
-        return Scenario(ecu_map.apply(values, validate_key), self.source,
-                        {**self.overrides, **{k: values[k] for k in overrides}})
+        values = ecu_map.apply(values, validate_key)
+        check_data(values)
+        return Scenario(values, self.source, {**self.overrides, **{k: values[k] for k in overrides}})
 
     def label(self) -> str:
         """What ran, in one line: ``baseline + operating_point.name=A, control.compensation=true``."""

@@ -23,9 +23,33 @@ def cmd_cv(args) -> int:
     return 0
 
 
+def cmd_posterior(args) -> int:
+    import shutil
+    from twin import outdir
+    from twin.calibrated import POSTERIOR_FILE, is_posterior_file
+    from twin.errors import OutputError
+    from twin.workflows.calibrate.posterior import calibrate_posterior
+    names = ("design.jsonl", "posterior.csv", "posterior.json", "posterior_corner.png")
+    if POSTERIOR_FILE.exists() and not is_posterior_file(POSTERIOR_FILE):
+        raise OutputError(f"{POSTERIOR_FILE}: exists and was not written by hevtwin; not replaced")
+    out = outdir.claim(args.out_posterior, force=args.force, names=names)
+    rec = calibrate_posterior(out, design_n=args.design, round_n=args.round_points, rounds=args.rounds,
+                              steps=args.steps, workers=args.workers, log=lambda s: print(s, file=sys.stderr))
+    with outdir.staged(POSTERIOR_FILE) as tmp:          # beside calibration.toml: what every command reads
+        shutil.copyfile(out / "posterior.csv", tmp)
+    d = rec["diagnostics"]
+    print(f"posterior of {len(rec['parameters'])} parameters from {rec['design_points']} design points "
+          f"({rec['design_runs']} runs, {rec['wall_s']:.0f} s): acceptance {d['acceptance']:.2f}, "
+          f"max R-hat {max(d['rhat']):.3f}, min ESS {min(d['ess']):.0f}")
+    print(f"written to {out} and {POSTERIOR_FILE}")
+    return 0
+
+
 def cmd_calibrate(args) -> int:
     if args.cv is not None:
         return cmd_cv(args)
+    if args.posterior:
+        return cmd_posterior(args)
     from twin.workflows.calibrate.calibration import CALIBRATION_FILE, calibrate
     from twin.workflows.calibrate.record import calibration_report, identifiability_markdown
     from twin import outdir
@@ -72,7 +96,7 @@ def add_subcommand(sub) -> None:
                    help="no search: take the best evaluation of an interrupted calibration's history "
                         "(JSON lines), compute its identifiability table and write the record")
     c.add_argument("--cv", type=int, metavar="K",
-                   help="cross-validate the structural variants (scenarios/variants.toml) over K folds of the "
+                   help="cross-validate the structural variants (scenarios/calibration/variants.toml) over K folds of the "
                         "study's cases instead of fitting; writes cv.md and cv.json (folder: --out-cv)")
     c.add_argument("--variant", action="append", metavar="NAME", help="with --cv: only this variant (repeatable)")
     c.add_argument("--out-cv", default=str(Path("results") / "calibration" / "cv"), metavar="DIR",
@@ -81,4 +105,14 @@ def add_subcommand(sub) -> None:
     c.add_argument("--cv-maxfev", type=int, default=8, metavar="N", help="with --cv: least-squares steps of each full fit (8)")
     c.add_argument("--cv-fold-maxfev", type=int, default=4, metavar="N",
                    help="with --cv: least-squares steps of each fold's refit, from the full fit (4)")
+    c.add_argument("--posterior", action="store_true",
+                   help="Bayesian calibration: posterior draws of the parameters (emulator + emcee), written to "
+                        "--out-posterior and beside calibration.toml (scenarios/data/posterior.csv)")
+    c.add_argument("--out-posterior", default=str(Path("results") / "calibration" / "posterior"), metavar="DIR",
+                   help="with --posterior: its folder (design.jsonl resumes an interrupted run)")
+    c.add_argument("--design", type=int, default=160, metavar="N", help="with --posterior: first-round points (160)")
+    c.add_argument("--round-points", type=int, default=100, metavar="N",
+                   help="with --posterior: points drawn from the posterior in each later round (100)")
+    c.add_argument("--rounds", type=int, default=2, metavar="N", help="with --posterior: later rounds (2)")
+    c.add_argument("--steps", type=int, default=3000, metavar="N", help="with --posterior: emcee steps per round (3000)")
     c.set_defaults(func=cmd_calibrate)

@@ -3,7 +3,7 @@ study's numbers they were not fitted to.
 
     hevtwin calibrate --cv K [--variant NAME]... [--out DIR]
 
-A *variant* (scenarios/variants.toml) is a structure of the twin: scenario or data settings
+A *variant* (scenarios/calibration/variants.toml) is a structure of the twin: scenario or data settings
 applied to every run (a damper option, the battery's limit rule, a fixed jerk filter) and the
 calibration parameters it holds fixed instead of fitting. For each variant:
 
@@ -35,7 +35,7 @@ from twin.errors import ScenarioError
 
 from .calibration import Objective, robust_cost, spec, target_errors
 
-VARIANTS_FILE = Path(__file__).resolve().parents[3] / "scenarios" / "variants.toml"
+VARIANTS_FILE = Path(__file__).resolve().parents[3] / "scenarios" / "calibration" / "variants.toml"
 METRICS = ("j_max", "t_start")
 
 

@@ -25,32 +25,40 @@ def campbell(a: dict, path: Path, title: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    n_max = 1.15 * a["n_fire_rpm"]
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(10, 9), gridspec_kw={"height_ratios": [3, 2]})
-    n = np.linspace(0.0, n_max, 200)
-    for k in M.ORDERS:
+
+    from twin import figure_check
+    from twin.plotting import chars_across
+    n_fire = a["n_fire_rpm"]
+    started = a["window"][1] < a["t"][-1]           # else the window runs to the end: no ignition
+    n_max = max(1.15 * n_fire, 100.0)
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(11.5, 9), gridspec_kw={"height_ratios": [3, 2]})
+    f_top = 1.25 * max([c["f_Hz"] for c in a["crossings"]] or [30.0])
+    for k in M.ORDERS:                           # each order up to where it leaves the frame
+        n = np.linspace(0.0, min(n_max, 60.0 * f_top / k), 200)
         ax.plot(n, k * n / 60.0, color="k", lw=1.0, ls="--" if k == 4 else "-", label=f"order {k}")
     styles = {M.CRANKING[0][0]: ("C0", "stage 1"), M.CRANKING[1][0]: ("C1", "stage 2")}
     for name, _, ms in a["states"]:
         if name in styles:
             col, lab = styles[name]
             for i, m in enumerate(ms):
-                ax.axhline(m.f_Hz, color=col, lw=1.2, alpha=0.8,
-                           label=f"cranking modes, damper {lab}" if i == 0 else None)
+                if m.f_Hz < f_top:
+                    ax.axhline(m.f_Hz, color=col, lw=1.2, alpha=0.8,
+                               label=f"cranking modes, damper {lab}" if i == 0 else None)
     for c in a["crossings"]:
-        col = styles[c["state"]][0]
-        ax.plot(c["n_rpm"], c["f_Hz"], "o", mfc="none", color=col, ms=7)
-        when = "not reached" if c["t_s"] is None else f"{c['t_s']:.3f} s, {1e3 * c['dwell_s']:.0f} ms"
-        ax.annotate(when, (c["n_rpm"], c["f_Hz"]), textcoords="offset points", xytext=(5, 4), fontsize=8)
-    ax.axvline(a["n_fire_rpm"], color="C3", lw=1.0, label=f"firing {a['n_fire_rpm']:.0f} rpm")
+        ax.plot(c["n_rpm"], c["f_Hz"], "o", mfc="none", color=styles[c["state"]][0], ms=7)
+    if n_fire > 0.0:
+        ax.axvline(n_fire, color="C3", lw=1.0, label=f"firing {n_fire:.0f} rpm" if started
+                   else f"highest crank speed {n_fire:.0f} rpm (no start)")
     ax.set_xlim(0.0, n_max)
-    ax.set_ylim(0.0, 1.25 * max([c["f_Hz"] for c in a["crossings"]] or [30.0]))
+    ax.set_ylim(0.0, f_top)
     ax.set_xlabel("crank speed [rpm]")
     ax.set_ylabel("frequency [Hz]")
-    ax.set_title(f"{title}: Campbell diagram of the crank (crossings: when the run passes them, "
-                 f"time within ±{100 * M.DWELL_BAND:.0f} %)", fontsize=10)
+    import textwrap
+    ax.set_title("\n".join(textwrap.wrap(f"{title}: Campbell diagram of the crank (crossings: when the run passes "
+                                         f"them, time within ±{100 * M.DWELL_BAND:.0f} %)",
+                                         chars_across(fig, 10.0, 0.8))), fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     t, w = a["t"], a["w"]
     lo, hi = a["window"]
     ax2.plot(t, w * M.RPM, color="C0", lw=0.7, alpha=0.6, label="crank speed")
@@ -62,10 +70,17 @@ def campbell(a: dict, path: Path, title: str) -> None:
     ax2.axvspan(lo, hi, color="C0", alpha=0.06, label="cranking")
     ax2.set_xlabel("time [s]")
     ax2.set_ylabel("crank speed [rpm]")
-    ax2.set_ylim(0.0, n_max)
+    speeds = np.concatenate([w * M.RPM, a["w_mean"] * M.RPM])
+    ax2.set_ylim(min(0.0, 1.06 * float(np.min(speeds))), max(n_max, 1.06 * float(np.max(speeds))))
+    ax2.set_xlim(float(t[0]), float(t[-1]))
     ax2.grid(alpha=0.3)
-    ax2.legend(fontsize=8, loc="upper left")
+    ax2.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
+    fig.canvas.draw()
+    xy = [(c["n_rpm"], c["f_Hz"]) for c in a["crossings"]]
+    texts = ["not reached" if c["t_s"] is None else f"{c['t_s']:.3f} s, {1e3 * c['dwell_s']:.0f} ms"
+             for c in a["crossings"]]
+    figure_check.place_labels(ax, xy, texts, fontsize=8, marker_pt=10)
     outdir.savefig(fig, path, dpi=100)
     plt.close(fig)
 

@@ -17,43 +17,87 @@ from .trials import (BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, TRIALS_TABLE, comple
                      pareto_front, result, trial_values, write_trials)
 
 FIG = "pareto.png"
-MARKERS = {"BC": ("s", "black"), "IVCT + ICA": ("D", "tab:purple"), "synthesis": ("*", "tab:red"),
-           OPTIMUM: ("o", "tab:green")}
+MARKERS = {"BC": "s", "IVCT + ICA": "D", "synthesis": "*", OPTIMUM: "o"}
+#: a start's t_start ends before the run's cap; a worst t_start within this of the cap is the
+#: censored value (end_time_s - t0, t0 ~ 0.17 s) of a start that did not happen
+NO_START_WITHIN_S = 0.3
 
 
 def _f(v: float, spec: str) -> str:
     return "—" if v is None or not math.isfinite(v) else format(v, spec)
 
 
+def _no_start(per_point: dict, end: float) -> bool:
+    """Whether a start at some point did not happen (its t_start is the censored end time)."""
+    return any(v[1] >= end - NO_START_WITHIN_S for v in per_point.values())
+
+
+def _count(what: str, pts: list) -> str:
+    n, d = len(pts), len(set(pts))
+    return f"{what}: {n} trial{'s' * (n != 1)}" + (f" at {d} point{'s' * (d != 1)}" if d < n else "")
+
+
 def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
+    """Every complete trial (worst t_start, worst objective), the Pareto front as a staircase (what
+    it attains: nothing below and left of it), the compared settings, the bound. A trial or setting
+    with a start that did not happen is a marker at the right edge (its t_start is no number), said
+    in the legend with how many trials are drawn at how many points."""
+    from twin.plotting import variant_colours
     obj, unit, fmt = _objective(spec)
-    fig, ax = plt.subplots(figsize=(7.5, 5.2), layout="constrained")
+    fig, ax = plt.subplots(figsize=(9.0, 5.2), layout="constrained")
     done = completed(study)
-    ok = [trial_values(t) for t in done if feasible(t, spec)]
-    bad = [trial_values(t) for t in done if not feasible(t, spec)]
+    none = [t for t in done if _no_start(result(t).get("per_point", {}), end)]
+    skip = {t.number for t in none}
+    started = [t for t in done if t.number not in skip]
+    ok = [trial_values(t) for t in started if feasible(t, spec)]
+    bad = [trial_values(t) for t in started if not feasible(t, spec)]
     if bad:
-        ax.scatter([v[1] for v in bad], [v[0] for v in bad], marker="x", s=14, color="0.7",
-                   label=f"infeasible trials ({len(bad)})")
+        ax.scatter([v[1] for v in bad], [v[0] for v in bad], marker="x", s=14, color="0.65",
+                   label=_count("infeasible", bad))
     if ok:
-        ax.scatter([v[1] for v in ok], [v[0] for v in ok], s=12, color="tab:blue", alpha=0.5,
-                   label=f"feasible trials ({len(ok)})")
-    front = [trial_values(t) for t in pareto_front(study, spec)]
+        ax.scatter([v[1] for v in ok], [v[0] for v in ok], s=12, color="0.3", alpha=0.5, label=_count("feasible", ok))
+    front = [trial_values(t) for t in pareto_front(study, spec) if t.number not in skip]
     if front:
-        ax.plot([v[1] for v in front], [v[0] for v in front], "-o", color="tab:orange", ms=4,
-                label=f"Pareto front ({len(front)})")
+        ax.step([v[1] for v in front], [v[0] for v in front], where="post", color="k", lw=1.3, marker="o", ms=3.5,
+                label=f"Pareto front ({len(front)} trials)")
+    colours = variant_colours(refs)
+    shown = {}
     for name, e in refs.items():
         j, t = e.worst(end)
-        m, c = MARKERS.get(name, ("P", "tab:brown"))
-        if math.isfinite(j) and math.isfinite(t):
-            ax.scatter([t], [j], marker=m, s=140 if m == "*" else 70, color=c, edgecolor="white", zorder=5,
-                       label=f"{name}: {fmt(j)} {unit}, {t:.3f} s")
+        if not math.isfinite(j):
+            continue
+        pp = e.per_point(end)
+        shown[name] = (j, t, _no_start(pp, end))
+    xs = [v[1] for v in ok + bad + front] + [t for j, t, n in shown.values() if not n] + (
+        [spec.t_start_max] if spec.t_start_max is not None else [])
+    ys = [v[0] for v in ok + bad + front] + [j for j, _, _ in shown.values()] + [trial_values(t)[0] for t in none]
+    if xs:
+        lo, hi = min(xs), max(xs)
+        span = (hi - lo) or max(hi, 1.0) * 0.1
+        ax.set_xlim(lo - 0.05 * span, hi + (0.14 if none or any(n for *_, n in shown.values()) else 0.05) * span)
+    if ys:
+        lo, hi = min(ys), max(ys)
+        span = (hi - lo) or max(hi, 1.0) * 0.1
+        ax.set_ylim(lo - 0.07 * span, hi + 0.07 * span)
+    if none:
+        ax.scatter([0.965] * len(none), [trial_values(t)[0] for t in none], marker=">", s=22, color="0.45",
+                   transform=ax.get_yaxis_transform(),
+                   label=_count("no start at some point (off the t_start axis)", [trial_values(t) for t in none]))
+    for name, (j, t, no) in shown.items():
+        m = MARKERS.get(name, "P")
+        kw = dict(marker=m, s=150 if m == "*" else 70, color=colours[name], edgecolor="white", zorder=5)
+        if no:
+            ax.scatter([0.965], [j], transform=ax.get_yaxis_transform(), label=f"{name}: {fmt(j)} {unit}, no start",
+                       **kw)
+        else:
+            ax.scatter([t], [j], label=f"{name}: {fmt(j)} {unit}, {t:.3f} s", **kw)
     if spec.t_start_max is not None:
         ax.axvline(spec.t_start_max, ls="--", color="0.4", lw=0.9, label=f"bound t_start ≤ {spec.t_start_max:g} s")
     ax.set_xlabel(f"worst-case t_start over {', '.join(spec.points)} [s]")
     ax.set_ylabel(f"worst-case {obj} [{unit}]")
     robust = f", × {spec.draws} draws of the uncertain factors" if spec.uncertain else ""
     ax.set_title(f"{spec.title}{robust}", fontsize=10)
-    ax.legend(fontsize=7.5, loc="best")
+    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ax.grid(alpha=0.3)
     outdir.savefig(fig, path, dpi=110)
     plt.close(fig)

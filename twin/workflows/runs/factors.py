@@ -158,10 +158,12 @@ def parse_factor(path: Path, where: str, key: str, v: Any, allow_offset: bool = 
 def _check(path: Path, name: str, key: str, value: Any) -> None:
     """The key must be a scenario key and (if given) the value one it accepts."""
     try:
-        if value is None:
-            from twin.scenario import SCHEMA
-            if key not in SCHEMA:
-                validate_key(key, 1.0)          # only that the key exists (1.0 passes a "> 0" data key)
+        if value is None:                       # only that the key exists (a scale or offset factor)
+            from twin.scenario import SCHEMA, data_field
+            if key.startswith("data."):
+                data_field(key)
+            elif key not in SCHEMA:
+                validate_key(key, 1.0)          # an unknown key: the schema's error with its near misses
         else:
             validate_key(key, value)
     except ScenarioError as exc:

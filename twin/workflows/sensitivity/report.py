@@ -56,8 +56,9 @@ def morris_figure(o, unit: str, path: Path) -> None:
     if small:                                   # unlabelled points: named in the legend
         import textwrap
         ax.plot([], [], " ", label=textwrap.fill("near 0: " + ", ".join(small), 70))
-    ax.set_xlim(0, top)
-    ax.set_ylim(0, top)
+    low = min(0.0, float(np.nanmin(mu - conf))) - 0.03 * top      # a point at 0 wholly inside the frame
+    ax.set_xlim(low, top)
+    ax.set_ylim(-0.03 * top, top)
     ax.set_xlabel(f"μ* of {o.output} {unit}")
     ax.set_ylabel(f"σ of {o.output} {unit}")
     ax.set_title(f"Morris elementary effects: {o.output} ({o.groups_used} trajectories)")

@@ -13,7 +13,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from twin import outdir  # noqa: E402
+from twin import figure_check, outdir  # noqa: E402
+from twin.plotting import variant_colours  # noqa: E402
 from twin.workflows.runs.doc import factor_label  # noqa: E402
 
 from .cells import J_LABEL, T_LABEL, _fmt, _fmt_value, _is_number, _num, _value  # noqa: E402
@@ -61,7 +62,53 @@ def _legend_point(point: str, conds: dict) -> str:
     return f"point {point}" + (f" ({conds[point][0]:.0f} km/h, {conds[point][1]:.0f} N·m)" if point in conds else "")
 
 
-def _bars(ax, groups: dict, cats: list, conds: dict) -> None:
+NO_START = "no start"
+
+
+def _no_start(a, x, first: bool) -> None:
+    """A run that did not start: a marker at the top edge above its x (never its censored value),
+    named once in the legend."""
+    a.plot([x], [0.95], "v", ms=7, color="k", mfc="white", mew=1.3, transform=a.get_xaxis_transform(),
+           ls="none", label=NO_START if first else None, zorder=4)
+
+
+def _label_no_starts(fig, ax) -> None:
+    """"no start" beside each no-start marker where there is room (the legend names them all);
+    the layout is fixed first (the labels are placed in display units)."""
+    fig.canvas.draw()
+    fig.set_layout_engine("none")
+    for a in ax:
+        y = a.get_ylim()[0] + 0.95 * (a.get_ylim()[1] - a.get_ylim()[0])
+        xs = [x for h in a.lines if h.get_marker() == "v" for x in h.get_xdata()]
+        figure_check.place_labels(a, [(x, y) for x in xs], [NO_START] * len(xs), fontsize=7, marker_pt=8,
+                                  radii_pt=(3, 6), crowded="skip", color="0.2")
+
+
+def _headroom(a, top: float | None, frac: float = 0.14) -> None:
+    """From 0 to above the largest value drawn (room for the no-start markers at the top edge)."""
+    a.set_ylim(0.0, (top if top and top > 0 else 1.0) * (1.0 + frac))
+
+
+def _point_colour(point: str):
+    """One colour per condition point, the same in every figure (A–H: Dark2, I: black)."""
+    if len(point) == 1 and "A" <= point <= "H":
+        return matplotlib.colormaps["Dark2"](ord(point) - ord("A"))
+    return "k" if point == "I" else "C0"
+
+
+def _legend_entries(ax) -> tuple[list, list]:
+    """Both panels' legend entries once each, "no start" and "base" last."""
+    handles, labels = [], []
+    for a in ax:
+        for h, lab in zip(*a.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    order = sorted(range(len(labels)), key=lambda i: (labels[i] in (NO_START, "base"), labels[i] == "base"))
+    return [handles[i] for i in order], [labels[i] for i in order]
+
+
+def _bars(ax, groups: dict, cats: list, conds: dict, tops: list) -> None:
     """Grouped bars of a categorical factor with few levels (on/off): one bar per value."""
     n = max(len(groups), 1)
     width = 0.7 / n
@@ -71,21 +118,23 @@ def _bars(ax, groups: dict, cats: list, conds: dict) -> None:
             for r in grp:
                 x = cats.index(_value(r)) + (gi - (n - 1) / 2) * width
                 y = _num(r[col])
-                if y is None:
-                    a.plot([x], [0.0], "x", ms=8, color="k", clip_on=False)
+                if r["status"] == "not_started" or y is None:
+                    _no_start(a, x, not any(h.get_label() == NO_START for h in a.lines))
                     continue
-                a.bar(x, y, width=0.95 * width, color=f"C{gi % 10}",
+                a.bar(x, y, width=0.95 * width, color=_point_colour(point) if point else "C0",
                       label=(_legend_point(point, conds) if point else None)
                       if k == 0 and r is grp[0] else None)
                 a.annotate(_fmt(y, ".1f" if k == 0 else ".3f"), (x, y), xytext=(0, 2), textcoords="offset points",
                            ha="center", fontsize=7)
+                tops[k] = max(tops[k], y)
 
 
 def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path: Path,
                  conds: dict[str, tuple[float, float]] | None = None) -> None:
     """j_max and t_start against one swept factor (one line per condition point if crossed; bars
-    for a categorical factor of up to three values, e.g. on/off). ``conds``: speed and ring torque
-    of the condition points, for ticks and legends (point_conditions)."""
+    for a categorical factor of up to three values, e.g. on/off). A run that did not start is a
+    marker at the top edge, out of the line. ``conds``: speed and ring torque of the condition
+    points, for ticks and legends (point_conditions)."""
     conds = conds or {}
     values = [_value(r) for r in rows]
     numbers = [v for v in values if _is_number(v)]
@@ -100,11 +149,11 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
     for r in rows:
         groups.setdefault(r["point"], []).append(r)
     bars = not numeric and len(cats) <= 3
+    tops = [0.0, 0.0]
     if bars:
-        _bars(ax, groups, cats, conds)
-    not_started_labelled = False
-    for gi, (point, grp) in enumerate(groups.items() if not bars else ()):
-        color = f"C{gi % 10}"
+        _bars(ax, groups, cats, conds, tops)
+    for point, grp in (groups.items() if not bars else ()):
+        color = _point_colour(point) if point else "C0"
         label = _legend_point(point, conds) if point else None
         pts = [(_value(r), _num(r["j_max"]), _num(r["t_start"]), r["status"]) for r in grp]
         if numeric:
@@ -114,60 +163,69 @@ def sweep_figure(title: str, factor: str, rows: list[dict], reference: Any, path
             line = pts
             xs = [cats.index(p[0]) for p in line]
         for k, a in enumerate(ax):
-            ys = [p[1 + k] for p in line]
-            xy = [(x, y) for x, y in zip(xs, ys) if y is not None]
+            xy = [(x, p[1 + k]) for x, p in zip(xs, line) if p[3] != "not_started" and p[1 + k] is not None]
             if xy:
                 a.plot(*zip(*xy), marker="o", ms=5, lw=1.2, color=color, label=label if k == 0 else None)
+                tops[k] = max(tops[k], max(y for _, y in xy))
             for x, p in zip(xs, line):
                 if p[3] == "not_started":
-                    lab = None if not_started_labelled else "not started"
-                    if k == 0:
-                        a.plot([x], [p[1]] if p[1] is not None else [0], "o", ms=8, mfc="none", color="k",
-                               label=lab)
-                        not_started_labelled = True
-                    else:
-                        a.plot([x], [1.0], "x", ms=8, color="k", transform=a.get_xaxis_transform(),
-                               clip_on=False)
+                    _no_start(a, x, not any(h.get_label() == NO_START for h in a.lines))
             if numeric:
                 for p in pts:
-                    if not _is_number(p[0]) and p[1 + k] is not None:
+                    if not _is_number(p[0]) and p[1 + k] is not None and p[3] != "not_started":
                         a.axhline(p[1 + k], color=color, ls="--", lw=1.0,
                                   label=(f"{p[0]}" + (f", point {point}" if point else "")) if k == 0 else None)
-    for a in ax:
+                        tops[k] = max(tops[k], p[1 + k])
+    for k, a in enumerate(ax):
         if numeric:
             if min(numbers) > 0 and max(numbers) / min(numbers) >= 20:
                 a.set_xscale("log")
             if _is_number(reference):
                 a.axvline(reference, color="0.5", ls=":", lw=1.2, label="base" if a is ax[0] else None)
+            lo, hi = min(numbers), max(numbers)
+            if a.get_xscale() == "log":
+                a.set_xlim(lo / (hi / lo) ** 0.06, hi * (hi / lo) ** 0.06)
+            else:
+                pad = 0.06 * (hi - lo or abs(hi) or 1.0)
+                a.set_xlim(lo - pad, hi + pad)
         else:
-            a.set_xticks(range(len(cats)), [_tick_point(c, conds) if factor == POINT_KEY else _fmt_value(c)
-                                            for c in cats], fontsize=8 if factor == POINT_KEY else None)
+            # the base value named under its tick (a line would run through the bars' labels)
+            ticks = [(_tick_point(c, conds) if factor == POINT_KEY else _fmt_value(c))
+                     + (" (base)" if c == reference and factor != POINT_KEY else "") for c in cats]
+            a.set_xticks(range(len(cats)), ticks, fontsize=8 if factor == POINT_KEY else None)
             a.set_xlim(-0.5, len(cats) - 0.5)
-            if reference in cats:
-                a.axvline(cats.index(reference), color="0.5", ls=":", lw=1.2,
-                          label="base" if a is ax[0] else None)
+            if reference in cats and factor == POINT_KEY:
+                a.axvline(cats.index(reference), color="0.5", ls=":", lw=1.2, label="base" if a is ax[0] else None)
         a.set_xlabel(POINT_AXIS if factor == POINT_KEY else factor_label(factor))
-        a.set_ylim(bottom=0.0)            # honest scale: both indexes are > 0
-        if bars:
-            a.set_ylim(top=a.get_ylim()[1] * 1.08)    # room for the value labels
-    if factor == POINT_KEY:
-        fig.subplots_adjust(bottom=0.27)
-    if ax[0].get_legend_handles_labels()[0]:
-        ax[0].legend(fontsize=8)
+        _headroom(a, tops[k])             # honest scale: both indexes are > 0
+    handles, labels = _legend_entries(ax)
+    bottom = 0.27 if factor == POINT_KEY else 0.15
+    if handles:
+        ncol = min(len(handles), 3 if any(len(x) > 30 for x in labels) else 5)
+        rows_ = -(-len(handles) // ncol)
+        fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False,
+                   bbox_to_anchor=(0.5, 0.0))
+        bottom += 0.055 * rows_ + 0.02
+    fig.subplots_adjust(bottom=bottom)
+    _label_no_starts(fig, ax)
     outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
 def variant_figure(title: str, rows: list[dict], path: Path,
-                   conds: dict[str, tuple[float, float]] | None = None) -> None:
-    """Grouped bars: j_max and t_start per condition point (or per variant), one colour per variant.
-    ``conds``: speed and ring torque of the condition points, for the ticks (point_conditions)."""
+                   conds: dict[str, tuple[float, float]] | None = None, colours: dict | None = None) -> None:
+    """Grouped bars: j_max and t_start per condition point (or per variant), one colour per variant
+    (``colours``: {variant: colour}, shared by a report's figures; default twin.plotting's palette).
+    A run that did not start is a marker at the top edge, not a bar. ``conds``: speed and ring
+    torque of the condition points, for the ticks (point_conditions)."""
     conds = conds or {}
     variants = list(dict.fromkeys(_value(r) for r in rows))
+    colours = colours or variant_colours(str(v) for v in variants)
     points = list(dict.fromkeys(r["point"] for r in rows))
     crossed = points != [""]
     fig, ax = _axes(title)
     width = 0.8 / len(variants) if crossed else 0.6
+    tops = [0.0, 0.0]
     for vi, var in enumerate(variants):
         sel = {r["point"]: r for r in rows if _value(r) == var}
         for k, a in enumerate(ax):
@@ -178,35 +236,40 @@ def variant_figure(title: str, rows: list[dict], path: Path,
                     continue
                 x = pi + (vi - (len(variants) - 1) / 2) * width if crossed else vi
                 y = _num(sel[p][col])
-                if y is None:
-                    a.plot([x], [0.0], "x", ms=7, color="k")
+                if sel[p]["status"] == "not_started" or y is None:
+                    _no_start(a, x, not any(h.get_label() == NO_START for h in a.lines))
                 else:
                     xs.append(x)
                     ys.append(y)
-            a.bar(xs, ys, width=width * 0.95, color=f"C{vi % 10}", label=str(var) if k == 0 else None)
-    for a in ax:
+            a.bar(xs, ys, width=width * 0.95, color=colours.get(str(var), "0.5"), label=str(var) if k == 0 else None)
+            tops[k] = max([tops[k], *ys])
+    for k, a in enumerate(ax):
         if crossed:
             a.set_xticks(range(len(points)), [_tick_point(p, conds) for p in points], fontsize=7 if conds else None)
             a.set_xlabel(POINT_AXIS if conds else "start condition point")
         else:
             a.set_xticks(range(len(variants)), [str(v) for v in variants], rotation=15)
-        a.set_ylim(bottom=0.0)
-    if crossed:
-        fig.legend(loc="outside lower center", ncols=len(variants), fontsize=8)
+        _headroom(a, tops[k])
+    handles, labels = _legend_entries(ax)
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(handles), 5), fontsize=8)
+    _label_no_starts(fig, ax)
     outdir.savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
 def _draw(job: tuple) -> None:
-    fn, args = job
-    fn(*args)
+    fn, args, *kw = job
+    fn(*args, **(kw[0] if kw else {}))
 
 
 def draw_figures(jobs: list[tuple], workers: int = 1) -> None:
     """Draw the figure jobs (function, arguments): in this process, or spread over ``workers``
     forked processes (matplotlib's drawing is the report's cost: ~0.15 s a figure)."""
     import multiprocessing as mp
-    outdir.adopt(*(a for _, args in jobs for a in args if isinstance(a, Path)))    # one manifest write for all
+    # one colour per variant across all the report's figures
+    palette = variant_colours(str(_value(r)) for fn, args, *_ in jobs if fn is variant_figure for r in args[1])
+    jobs = [(fn, args, {"colours": palette}) if fn is variant_figure else (fn, args) for fn, args, *_ in jobs]
+    outdir.adopt(*(a for _, args, *_ in jobs for a in args if isinstance(a, Path)))    # one manifest write for all
     n = min(workers, len(jobs))
     if n > 1 and "fork" in mp.get_all_start_methods():
         with mp.get_context("fork").Pool(n) as pool:

@@ -70,7 +70,7 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
     doc.p("j_max is the largest |jerk| of the vehicle from the B1 release to the end of the jerk window "
           f"after ignition ({cut} Hz zero-phase low-pass, central differences); t_start = tf − t0, "
           "cranking start to ignition. "
-          "Open circles: the engine never reached its ignition speed (× on the t_start axis).")
+          "▽ at the top edge: no start (the engine never reached its ignition speed), not part of the line.")
 
     figures: list[tuple] = []                          # (figure function, its arguments), drawn at the end
     sections = []                                       # (spec, factor, rows)
