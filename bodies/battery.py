@@ -157,6 +157,25 @@ def _charge_curve(lim: dict) -> tuple:
 # Battery
 # --------------------------------------------------------------------------------------
 
+_ST = _kernel.STATE.index
+
+
+def _state_value(i: int, doc: str):
+    """An attribute of Battery that is the value at i of its state vector S."""
+    return property(lambda self: float(self.S[i]), lambda self, v: self.S.__setitem__(i, v), doc=doc)
+
+
+def _state_override(i: int, which: str):
+    """A limit override [kW] in the state vector S (NaN there: None, the map's limit)."""
+    def get(self):
+        v = float(self.S[i])
+        return None if math.isnan(v) else v
+
+    def set(self, v):
+        self.S[i] = math.nan if v is None else float(v)
+    return property(get, set, doc=f"the {which} power limit's override [kW] (None: the map's)")
+
+
 class Battery:
     """Internal-resistance battery with SOC bookkeeping and energy accumulators.
 
@@ -197,28 +216,45 @@ class Battery:
         self._derate_S_dis = _curve(lim["derate_soc_pct"], _get(lim, "derate_soc_discharge", "limits."),
                                     "limits.derate_soc_pct", "limits.derate_soc_discharge")
         self._solve_reference_currents(lim)
-        # arguments of the compiled table point (bodies.battery_kernel.point) after (SOC, T)
-        self._k_point = None if not _kernel.COMPILED else (
+        # arguments of the table point (bodies.battery_kernel.point) after (SOC, T): the DC bus's
+        # parameters (bodies.dc_bus_kernel.pack), and this object's own lookups where compiled
+        self._k_tables = (
             arr(self._temp_axis, float), arr(self._soc_axis, float), arr(self._ocv, float), arr(self._res, float),
             float(self.series_cells), float(self.connection_resistance_ohm),
             *(arr(v, float) for v in (*self._derate_T_chg, *self._derate_T_dis, *self._derate_S_chg,
                                       *self._derate_S_dis)),
             self.U_max_V, self.U_min_V, self.I_charge_ref_A, self.I_discharge_ref_A)
+        self._k_point = self._k_tables if _kernel.COMPILED else None
 
+        # the state lives in its vector (bodies.battery_kernel.STATE): the DC bus's law steps it in
+        # place, and the attributes below are views of it
+        self.S = _kernel.STATE.zeros()
+        self.state = _kernel.STATE.view(self.S)
         self.charge_limit_kW = None if charge_limit_kW is None else _number(
             charge_limit_kW, "charge_limit_kW", lo=0.0)
         self.discharge_limit_kW = None if discharge_limit_kW is None else _number(
             discharge_limit_kW, "discharge_limit_kW", lo=0.0)
-
         self._soc = _number(soc_pct, "soc_pct", lo=0.0, hi=100.0)
         self._temp = _number(temperature_C, "temperature_C", lo=-60.0, hi=100.0)
-        self.current_A = 0.0
-        self.energy_chemical_J = 0.0
-        self.energy_terminal_J = 0.0
-        self.loss_J = 0.0
-        self.charge_C = 0.0
 
-    # ------------------------------------------------------------- state
+    def share_state(self, vec) -> None:
+        """Keep the state in ``vec`` from now on (a block of the DC bus's state vector, which the
+        bus's law steps in place): the present state is copied into it once."""
+        vec[:] = self.S
+        self.S = vec
+        self.state = _kernel.STATE.view(vec)
+
+    # ------------------------------------------------------------- state (views of S)
+    _soc = _state_value(_ST.soc_pct, "SOC [%]")
+    _temp = _state_value(_ST.temperature_C, "temperature [°C]")
+    current_A = _state_value(_ST.current_A, "the last step's current [A] (> 0 discharging)")
+    energy_chemical_J = _state_value(_ST.energy_chemical_J, "∫E_b·I dt since the start [J]")
+    energy_terminal_J = _state_value(_ST.energy_terminal_J, "∫U·I dt since the start [J]")
+    loss_J = _state_value(_ST.loss_J, "∫I²·R_b dt since the start [J]")
+    charge_C = _state_value(_ST.charge_C, "∫I dt since the start [C]")
+    charge_limit_kW = _state_override(_ST.charge_limit_kW, "charge")
+    discharge_limit_kW = _state_override(_ST.discharge_limit_kW, "discharge")
+
     @property
     def soc_pct(self) -> float:
         return self._soc
@@ -358,6 +394,21 @@ class Battery:
         E_b, R_b and I are evaluated at the state at the start of the step, so
         per step chemical = terminal + loss exactly. Returns (U_V, I_A).
         """
+        err, soc_new, i, u, d_chem, d_term, d_loss, d_q = self._step_law(P_W, dt_s)
+        self.energy_chemical_J += d_chem
+        self.energy_terminal_J += d_term
+        self.loss_J += d_loss
+        self.charge_C += d_q
+        self._soc = soc_new
+        self.current_A = i
+        return u, i
+
+    def check_step(self, P_W: float, dt_s: float) -> None:
+        """The ValueError :meth:`step` raises for holding P_W over dt_s, if any (nothing changes)."""
+        self._step_law(P_W, dt_s)
+
+    def _step_law(self, P_W: float, dt_s: float):
+        """bodies.battery_kernel.step at the present state, its refusals as ValueErrors."""
         dt = float(dt_s)
         if not math.isfinite(dt) or dt < 0.0:
             raise ValueError(f"battery: dt_s must be finite and >= 0, got {dt_s!r}")
@@ -370,10 +421,4 @@ class Battery:
             raise ValueError(_beyond_max_power(P, E, R))
         if err == _kernel.STEP_SOC_OUT:
             raise ValueError(f"battery: soc_pct would leave [0, 100] (-> {soc_new:.4f} %)")
-        self.energy_chemical_J += d_chem
-        self.energy_terminal_J += d_term
-        self.loss_J += d_loss
-        self.charge_C += d_q
-        self._soc = soc_new
-        self.current_A = i
-        return u, i
+        return err, soc_new, i, u, d_chem, d_term, d_loss, d_q

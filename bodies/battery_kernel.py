@@ -6,6 +6,7 @@ the ``bilinear``/``linear`` table lookups clamped at the edges and ``charge_limi
 :class:`bodies.battery.Battery` calls :func:`point` once per new (SOC, T) -- compiled with numba
 at import (cache=True), or interpreted with ``HEVTWIN_PYTHON_ECU=1`` (the same functions, ``PY``)
 -- and its construction (solving the reference currents at the anchor) runs the interpreted forms.
+:data:`STATE` is the layout of the battery's state vector (``Battery.S``: the object is its view).
 ``tests/equivalence/test_battery_kernel.py`` checks compiled against interpreted.
 """
 from __future__ import annotations
@@ -14,9 +15,23 @@ import math
 
 import numpy as np
 
-from .jit import compile_kernels
+from .config import CONFIG
+from .jit import interpreted, kernel
+from .layout import Layout
+
+# HEVTWIN_PYTHON_ECU=1: these functions interpreted
+COMPILED = CONFIG.compiled("ecu")
+_jit = kernel(COMPILED)
+_A, _M = "float64[:]", "float64[:, :]"
+
+#: the battery's state: SOC [%], temperature [°C], the last step's current [A], the energies [J]
+#: and charge [C] since the start, the limit overrides [kW] (NaN: the map's)
+STATE = Layout("battery_state", ["soc_pct", "temperature_C", "current_A", "energy_chemical_J",
+                                 "energy_terminal_J", "loss_J", "charge_C", "charge_limit_kW",
+                                 "discharge_limit_kW"])
 
 
+@_jit
 def bracket(axis, x):
     """Index i and weight w with x ≈ axis[i]·(1−w) + axis[i+1]·w, clamped to the axis."""
     if x <= axis[0]:
@@ -28,6 +43,7 @@ def bracket(axis, x):
     return i, (x - axis[i]) / (axis[i + 1] - axis[i])
 
 
+@_jit
 def bilinear(row_axis, col_axis, table, row_x, col_x):
     """Bilinear interpolation of table[row, col] at (row_x, col_x), clamped at the edges."""
     i, u = bracket(row_axis, row_x)
@@ -36,12 +52,14 @@ def bilinear(row_axis, col_axis, table, row_x, col_x):
             + u * ((1.0 - v) * table[i + 1, j] + v * table[i + 1, j + 1]))
 
 
+@_jit
 def linear(axis, values, x):
     """Piecewise-linear interpolation, clamped at the ends."""
     i, w = bracket(axis, x)
     return (1.0 - w) * values[i] + w * values[i + 1]
 
 
+@_jit
 def discharge_limit_W(E_V, R_ohm, U_min_V, I_max_A):
     """Discharge power limit: I = min(I_max, (E − U_min)/R, E/(2R)), P = (E − I·R)·I (>= 0)."""
     i = min(I_max_A, (E_V - U_min_V) / R_ohm, 0.5 * E_V / R_ohm)
@@ -50,6 +68,7 @@ def discharge_limit_W(E_V, R_ohm, U_min_V, I_max_A):
     return (E_V - i * R_ohm) * i
 
 
+@_jit
 def charge_limit_W(E_V, R_ohm, U_max_V, I_max_A):
     """Charge power limit (magnitude): I = min(I_max, (U_max − E)/R), P = (E + I·R)·I (>= 0)."""
     i = min(I_max_A, (U_max_V - E_V) / R_ohm)
@@ -58,6 +77,7 @@ def charge_limit_W(E_V, R_ohm, U_max_V, I_max_A):
     return (E_V + i * R_ohm) * i
 
 
+@_jit
 def held_limits_W(chg_map_W, dis_map_W, chg_kW, dis_kW, E_V, R_ohm, U_max_V, U_min_V):
     """(charge_max_W, discharge_max_W) the ECU holds: the map's limits, or a scenario's override
     [kW] (NaN: none) in a limit's place -- but never past the pack's voltage bounds. An override
@@ -74,6 +94,8 @@ def held_limits_W(chg_map_W, dis_map_W, chg_kW, dis_kW, E_V, R_ohm, U_max_V, U_m
     return c, d
 
 
+@kernel(COMPILED, f"UniTuple(float64, 4)(float64, float64, {_A}, {_A}, {_M}, {_M}, float64, float64, "
+                  f"{', '.join([_A] * 8)}, float64, float64, float64, float64)")
 def point(s, t, temp_axis, soc_axis, ocv, res, n_cells, r_conn, dtc_ax, dtc, dtd_ax, dtd, dsc_ax, dsc,
           dsd_ax, dsd, U_max, U_min, I_chg_ref, I_dis_ref):
     """(E_b, R_b, charge_max_W, discharge_max_W) at SOC s [%], temperature t [°C]."""
@@ -84,6 +106,7 @@ def point(s, t, temp_axis, soc_axis, ocv, res, n_cells, r_conn, dtc_ax, dtc, dtd
     return E, R, charge_limit_W(E, R, U_max, i_c), discharge_limit_W(E, R, U_min, i_d)
 
 
+@_jit
 def current_A(P_W, E_V, R_ohm):
     """Current I [A] (> 0 discharging) that delivers terminal power P = (E − I·R)·I: the smaller
     root of R·I² − E·I + P = 0, written as 2P/(E + √(E² − 4RP)) so it is accurate for small P;
@@ -97,6 +120,7 @@ def current_A(P_W, E_V, R_ohm):
 STEP_OK, STEP_BEYOND_MAX_POWER, STEP_SOC_OUT = 0, 1, 2
 
 
+@_jit
 def step(soc_pct, E_V, R_ohm, P_W, dt_s, capacity_Ah):
     """Hold terminal power P_W for dt_s with E_b, R_b of the step's start: (error, new SOC [%],
     current [A], terminal voltage [V], chemical energy, terminal energy, I²R loss [J], charge [C]
@@ -113,25 +137,7 @@ def step(soc_pct, E_V, R_ohm, P_W, dt_s, capacity_Ah):
 
 
 #: the interpreted forms (what Battery's construction uses, compiled or not)
-PY = {"bracket": bracket, "bilinear": bilinear, "linear": linear, "charge_limit_W": charge_limit_W,
-      "discharge_limit_W": discharge_limit_W, "point": point, "held_limits_W": held_limits_W}
-
-
-def _build():
-    global bracket, bilinear, linear, charge_limit_W, discharge_limit_W, point, current_A, step, held_limits_W
-    import numba as _numba
-    _jit = _numba.njit(cache=True)
-    current_A, step = _jit(current_A), _jit(step)
-    bracket = _jit(bracket)
-    bilinear = _jit(bilinear)
-    linear = _jit(linear)
-    charge_limit_W = _jit(charge_limit_W)
-    discharge_limit_W = _jit(discharge_limit_W)
-    held_limits_W = _jit(held_limits_W)
-    _A, _M = "float64[:]", "float64[:, :]"
-    point = _numba.njit(f"UniTuple(float64, 4)(float64, float64, {_A}, {_A}, {_M}, {_M}, float64, float64, "
-                        f"{', '.join([_A] * 8)}, float64, float64, float64, float64)", cache=True)(point)
-
-
-# HEVTWIN_PYTHON_ECU=1: these functions interpreted
-COMPILED = compile_kernels("HEVTWIN_PYTHON_ECU", _build, "bodies.battery_kernel (battery tables)")
+PY = {name: interpreted(f) for name, f in (("bracket", bracket), ("bilinear", bilinear), ("linear", linear),
+                                           ("charge_limit_W", charge_limit_W),
+                                           ("discharge_limit_W", discharge_limit_W), ("point", point),
+                                           ("held_limits_W", held_limits_W))}

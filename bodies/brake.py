@@ -52,8 +52,12 @@ def set_pressure(mbs, obj: int, pressure_Pa: float, brake: dict) -> None:
     mbs.SetObjectParameter(obj, "activeConnector", static > 0.0)
 
 
+SETTLED_PA = 1.0        # a pressure within this of its command has settled: it is held there
+
+
 class HydraulicPressure:
-    """Line pressure following its command through a first-order lag (exact per step)."""
+    """Line pressure following its command through a first-order lag (exact per step); within
+    SETTLED_PA of its command it is held (no step, no change to the brake's capacities)."""
 
     def __init__(self, brk: dict, initial_Pa: float):
         self.brk = brk
@@ -62,7 +66,7 @@ class HydraulicPressure:
 
     def advance(self, t: float) -> bool:
         """Advance to time t; returns True if the pressure changed noticeably."""
-        if abs(self.value - self.cmd) < 1.0:
+        if abs(self.value - self.cmd) < SETTLED_PA:
             self.t = t
             return False
         self.value = pressure_after_Pa(self.value, self.cmd, t - self.t, self.brk)

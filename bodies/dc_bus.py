@@ -10,51 +10,64 @@ and a ledger keeps the energies for the balance
 
 The bus voltage seen by the motors is the battery's terminal voltage of the
 previous sample (a one-sample lag that removes the algebraic loop).
+
+The law is written once, in bodies/dc_bus_kernel.py (compiled in place; interpreted under
+``HEVTWIN_PYTHON_ECU=1``); :class:`DcBus` is its view: the parameter vector ``P`` packed once,
+the state vector ``S`` (:data:`bodies.dc_bus_kernel.STATE`, the battery's state a block of it) by
+name, one sample, and a failed sample's message (the motor's or the battery's own).
 """
 from __future__ import annotations
 
-import math
-
-
-def _operating_point(mg, torque_Nm, omega_rad_s, u_dc_V):
-    """(torque saturated to the envelope, electrical power [W]) of a motor: ``mg.saturate`` then
-    ``mg.electrical_power_W`` -- for a :class:`bodies.pmsm.PMSM` on one speed context (the same
-    arithmetic without the repeated argument checks and look-ups)."""
-    ctx = getattr(mg, "_ctx", None)
-    if ctx is None or not math.isfinite(torque_Nm):
-        t = mg.saturate(torque_Nm, omega_rad_s, u_dc_V)
-        return t, mg.electrical_power_W(t, omega_rad_s, u_dc_V)
-    c = ctx(omega_rad_s, u_dc_V)
-    tm = c.t_max
-    t = min(max(float(torque_Nm), -tm), tm)
-    return t, mg._power_ctx(t, c)
+from . import dc_bus_kernel as _kernel
 
 
 class DcBus:
     def __init__(self, battery, mg1, mg2):
+        """battery: a bodies.battery.Battery; mg1, mg2: bodies.pmsm.PMSM."""
         self.battery, self.mg1, self.mg2 = battery, mg1, mg2
-        self._prev = None                  # (P_bus, P_mech, P_loss) of the previous sample
-        self.work_mech_J = 0.0
-        self.loss_motors_J = 0.0
+        self.P = _kernel.pack(mg1, mg2, battery)
+        self.S = _kernel.STATE.zeros()
+        self.state = _kernel.STATE.view(self.S)     # has_prev, P_bus_prev_W, ..., by name
+        battery.share_state(self.state.battery)     # the battery's state: a block of the bus's
         self.last: dict = {}
 
     @property
     def voltage_V(self) -> float:
         return self.battery.voltage_V
 
+    @property
+    def work_mech_J(self) -> float:
+        """Mechanical work the motors did since the start [J] (trapezoidal over the samples)."""
+        return self.state.work_mech_J
+
+    @property
+    def loss_motors_J(self) -> float:
+        """Motor and inverter losses since the start [J]."""
+        return self.state.loss_motors_J
+
     def sample(self, dt_s: float, t1_Nm: float, w1_rad_s: float, t2_Nm: float, w2_rad_s: float) -> dict:
-        u = self.battery.voltage_V
-        t1, p1 = _operating_point(self.mg1, t1_Nm, w1_rad_s, u)
-        t2, p2 = _operating_point(self.mg2, t2_Nm, w2_rad_s, u)
-        p_mech = t1 * w1_rad_s + t2 * w2_rad_s
-        p_bus = p1 + p2
-        p_loss = p_bus - p_mech
-        if self._prev is not None:
-            pb0, pm0, pl0 = self._prev
-            self.battery.step(0.5 * (p_bus + pb0), dt_s)
-            self.work_mech_J += 0.5 * (p_mech + pm0) * dt_s
-            self.loss_motors_J += 0.5 * (p_loss + pl0) * dt_s
-        self._prev = (p_bus, p_mech, p_loss)
-        self.last = {"P_bus_W": p_bus, "P_mg1_W": p1, "P_mg2_W": p2, "u_dc_V": self.battery.voltage_V,
-                     "i_batt_A": getattr(self.battery, "current_A", 0.0), "soc_pct": self.battery.soc_pct}
+        """One sample with the motors' actual torques [N·m] and speeds [rad/s] over the interval
+        dt_s since the last: the bus and battery values (a ValueError, the component's own, when a
+        motor has no operating point or the battery refuses the step; nothing is changed then)."""
+        err, p_bus, p1, p2, u, i, soc, _, _ = _kernel.sample(self.S, self.P, float(dt_s), float(t1_Nm),
+                                                             float(w1_rad_s), float(t2_Nm), float(w2_rad_s))
+        if err:
+            raise self.error(err, p_bus, dt_s, t1_Nm, w1_rad_s, t2_Nm, w2_rad_s)
+        self.last = {"P_bus_W": p_bus, "P_mg1_W": p1, "P_mg2_W": p2, "u_dc_V": u, "i_batt_A": i, "soc_pct": soc}
         return self.last
+
+    def error(self, err: int, detail: float, dt_s, t1_Nm, w1_rad_s, t2_Nm, w2_rad_s) -> ValueError:
+        """The ValueError of a sample the law refused (``err``, ``detail`` as dc_bus_kernel.sample
+        returns them), in the words of the component that refuses it: the motor's (its envelope
+        and power at the present bus voltage) or the battery's (its step at the power asked)."""
+        try:
+            if err == _kernel.ERR_BATTERY:
+                self.battery.check_step(detail, dt_s)
+            else:
+                mg, T, w = (self.mg1, t1_Nm, w1_rad_s) if err == _kernel.ERR_MG1 else (self.mg2, t2_Nm, w2_rad_s)
+                u = self.battery.voltage_V
+                mg.electrical_power_W(mg.saturate(T, w, u), w, u)
+        except ValueError as exc:
+            return exc
+        return ValueError(f"DC bus: the sample failed (code {err}) at torques {t1_Nm!r}, {t2_Nm!r} N·m, "
+                          f"speeds {w1_rad_s!r}, {w2_rad_s!r} rad/s")

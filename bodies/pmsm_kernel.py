@@ -5,6 +5,8 @@ weakening root) and :func:`losses` (copper, iron, inverter) are the only impleme
 laws; :class:`bodies.pmsm.PMSM` is a thin view that checks inputs and calls them. They are compiled
 with numba at import (cache=True, ~1 us a call instead of ~10 us); ``HEVTWIN_PYTHON_PMSM=1`` (or
 a missing numba) leaves them interpreted: the same functions (each compiled one's ``py_func``).
+:data:`CTX` and :data:`LOSS` are the layouts of their parameters (after the operating point's
+own arguments), the order of :class:`bodies.pmsm.PMSM`'s ``_k_ctx`` and ``_k_loss``.
 ``tests/equivalence/test_pmsm_kernel.py`` checks compiled against interpreted; tests/unit/test_pmsm.py
 checks the physics.
 """
@@ -12,22 +14,25 @@ from __future__ import annotations
 
 import math
 
-from .jit import compile_kernels
+from .config import CONFIG
+from .jit import interpreted, kernel
+from .layout import Layout
+
+# HEVTWIN_PYTHON_PMSM=1: these functions interpreted
+COMPILED = CONFIG.compiled("pmsm")
+_F = "float64"
+
+
+def _jit(n_args, returns):
+    return kernel(COMPILED, f"{returns}({', '.join([_F] * n_args)})")
+
 
 SQRT3 = math.sqrt(3.0)
 _NEWTON_TOL = 1e-12
 _NEWTON_MAX = 60
 
 
-def ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam, psiA, psi_min, peak, idA, envelope_scale):
-    """(we, psi2, t_max, id_env, feasible) of PMSM._ctx_uncached (inputs already checked): the
-    physical envelope at i_max (:func:`physical_ctx`) times ``envelope_scale`` (a torque derate,
-    <= 1; the envelope's i_d stays the physical one)."""
-    we, psi2, t_max, id_env, feasible = physical_ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam,
-                                                     psiA, psi_min, peak, idA)
-    return we, psi2, envelope_scale * t_max, id_env, feasible
-
-
+@_jit(13, f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))")
 def physical_ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam, psiA, psi_min, peak, idA):
     """(we, psi2, t_max, id_env, feasible) of the motor at its current limit i_max: MTPA below base
     speed, then the flux-limited current circle or the MTPV point."""
@@ -65,6 +70,17 @@ def physical_ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam, psiA, p
     return we, psi2, 1.5 * p * (lam * iq + (Ld - Lq) * x * iq), x, True
 
 
+@_jit(14, f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))")
+def ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam, psiA, psi_min, peak, idA, envelope_scale):
+    """(we, psi2, t_max, id_env, feasible) of PMSM._ctx_uncached (inputs already checked): the
+    physical envelope at i_max (:func:`physical_ctx`) times ``envelope_scale`` (a torque derate,
+    <= 1; the envelope's i_d stays the physical one)."""
+    we, psi2, t_max, id_env, feasible = physical_ctx(omega, u_dc, p, modulation_max, Rs, i_max, Ld, Lq, lam,
+                                                     psiA, psi_min, peak, idA)
+    return we, psi2, envelope_scale * t_max, id_env, feasible
+
+
+@_jit(10, f"Tuple(({_F}, {_F}))")
 def currents(T, psi2, id_env, p, Ld, Lq, lam, i_max, c1, c2):
     """(i_d, i_q) [A] for torque T within the envelope at a feasible context (flux bound psi2, the
     envelope's i_d id_env): MTPA by Newton on the current magnitude s (T_MTPA(s) = 1.5p·i_q·g with
@@ -123,6 +139,7 @@ def currents(T, psi2, id_env, p, Ld, Lq, lam, i_max, c1, c2):
     return x, (iq if Ks >= 0.0 else -iq)
 
 
+@_jit(21, f"Tuple(({_F}, {_F}, {_F}))")
 def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_e,
            V0, r_on, E_sw_ref, f_sw, I_ref, U_ref):
     """(copper, iron, inverter) [W] at torque T and a feasible context: the currents, then
@@ -138,16 +155,13 @@ def losses(T, we, u_dc, psi2, id_env, p, Ld, Lq, lam, Rs, i_max, c1, c2, k_h, k_
     return cu, fe, cond + sw
 
 
-def _build():
-    global ctx, physical_ctx, currents, losses
-    import numba as _numba
-    _F = "float64"
-    physical_ctx = _numba.njit(f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))({', '.join([_F] * 13)})",
-                               cache=True)(physical_ctx)
-    ctx = _numba.njit(f"Tuple(({_F}, {_F}, {_F}, {_F}, boolean))({', '.join([_F] * 14)})", cache=True)(ctx)
-    currents = _numba.njit(f"Tuple(({_F}, {_F}))({', '.join([_F] * 10)})", cache=True)(currents)
-    losses = _numba.njit(f"Tuple(({_F}, {_F}, {_F}))({', '.join([_F] * 21)})", cache=True)(losses)
+def _parameters(f, n_own: int) -> tuple:
+    """The names of a law's parameters after its first n_own arguments."""
+    code = interpreted(f).__code__
+    return code.co_varnames[n_own:code.co_argcount]
 
 
-# HEVTWIN_PYTHON_PMSM=1: these functions interpreted
-COMPILED = compile_kernels("HEVTWIN_PYTHON_PMSM", _build, "bodies.pmsm_kernel (PMSM operating points)")
+#: the parameters of ctx and losses after the operating point (PMSM._k_ctx, PMSM._k_loss): the
+#: laws' own signatures are the declaration
+CTX = Layout("motor_ctx", _parameters(ctx, 2))
+LOSS = Layout("motor_loss", _parameters(losses, 5))

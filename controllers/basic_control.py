@@ -21,9 +21,13 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from bodies.jit import compile_kernels
-from bodies.jit import pymax as _pymax
-from bodies.jit import pymin as _pymin
+from bodies.config import CONFIG
+from bodies.jit import kernel, pymax, pymin
+
+# HEVTWIN_PYTHON_ECU=1: interpreted
+COMPILED = CONFIG.compiled("ecu")
+_jit = kernel(COMPILED)
+_pymax, _pymin = _jit(pymax), _jit(pymin)
 
 
 class Lever(NamedTuple):
@@ -36,6 +40,7 @@ class Lever(NamedTuple):
     j_mg2: float              # I_S2 + I_MG2
 
 
+@_jit
 def scurve_alpha(x_s: float, a_1_s: float, b_rad_s2: float, c_s: float) -> float:
     """Demanded engine acceleration b / (1 + exp(-a·(x - c))) at time x since cranking began."""
     z = -a_1_s * (x_s - c_s)
@@ -44,12 +49,14 @@ def scurve_alpha(x_s: float, a_1_s: float, b_rad_s2: float, c_s: float) -> float
     return b_rad_s2 / (1.0 + math.exp(z))
 
 
+@_jit
 def scurve_speed(x_s: float, a_1_s: float, b_rad_s2: float, c_s: float) -> float:
     """The S-curve's target speed increase [rad/s] at time x since cranking began: the integral of
     :func:`scurve_alpha` from 0, (b/a)·(softplus(a·(x − c)) − softplus(−a·c))."""
     return b_rad_s2 / a_1_s * (_softplus(a_1_s * (x_s - c_s)) - _softplus(-a_1_s * c_s))
 
 
+@_jit
 def _softplus(z: float) -> float:
     """ln(1 + e^z) without overflow."""
     if z > 0.0:
@@ -57,6 +64,7 @@ def _softplus(z: float) -> float:
     return math.log1p(math.exp(z))
 
 
+@_jit
 def crank_speed_feedback(alpha_ff: float, target_speed_rad_s: float, speed_rad_s: float, gain_1_s: float,
                          alpha_mg1_limit: float) -> float:
     """Demanded crank acceleration [rad/s²] with speed feedback on the S-curve's target: the
@@ -70,6 +78,7 @@ def crank_speed_feedback(alpha_ff: float, target_speed_rad_s: float, speed_rad_s
     return _pymin(alpha_ff + fb, _pymax(alpha_ff, alpha_mg1_limit))
 
 
+@_jit
 def alpha_at_mg1_torque(t_mg1: float, t_ring_req: float, t_eng: float, alpha_wh: float, lv: Lever) -> float:
     """The demanded engine acceleration at which :func:`bc_torques` asks MG1 for exactly t_mg1
     [N·m] (BC's MG1 torque is affine in the demand)."""
@@ -78,6 +87,7 @@ def alpha_at_mg1_torque(t_mg1: float, t_ring_req: float, t_eng: float, alpha_wh:
     return (t_mg1 - t0) / slope
 
 
+@_jit
 def bc_torques(t_ring_req: float, t_eng: float, alpha_e_des: float, alpha_wh: float,
                lv: Lever) -> tuple[float, float]:
     """(T_MG1, T_MG2) [N·m] of the basic control law."""
@@ -90,6 +100,7 @@ def bc_torques(t_ring_req: float, t_eng: float, alpha_e_des: float, alpha_wh: fl
     return t1, t2
 
 
+@_jit
 def estimate_engine_torque(alpha_mg1: float, alpha_mg2: float, t_mg1: float, t_mg2: float,
                            lv: Lever) -> float:
     """Engine torque on the carrier from measured motor accelerations and torques [N·m]."""
@@ -100,6 +111,7 @@ def estimate_engine_torque(alpha_mg1: float, alpha_mg2: float, t_mg1: float, t_m
             + (t_mg2 - lv.j_mg2 * alpha_mg2) * (i2 - 1.0))
 
 
+@_jit
 def keep_ring_torque(t_mg1: float, t_mg2: float, t_mg1_max: float, lv: Lever) -> tuple[float, float]:
     """Ring-priority re-split when MG1 cannot deliver its BC torque: clip MG1 to ±t_mg1_max and
     move MG2 so that the ring still gets i1·T_MG1 + i2·T_MG2 (the inertia terms of the BC law
@@ -111,12 +123,14 @@ def keep_ring_torque(t_mg1: float, t_mg2: float, t_mg1_max: float, lv: Lever) ->
     return t1, t_mg2 - lv.i1 * (t1 - t_mg1) / lv.i2
 
 
+@_jit
 def ring_speed(w_mg1: float, w_mg2: float, lv: Lever) -> float:
     """Ring speed [rad/s] from the two sun (motor) speeds, the lever relations solved for w_R."""
     i1, i2 = lv.i1, lv.i2
     return ((1.0 - i2) * w_mg1 - (1.0 - i1) * w_mg2) / ((1.0 - i2) * i1 - (1.0 - i1) * i2)
 
 
+@_jit
 def active_damping_Nm(w_mg1: float, w_mg2: float, w_wheel: float, gain_Nm_s_rad: float, lv: Lever) -> float:
     """Anti-jerk damping as a correction of the ring demand [N·m, on the ring, the sign of
     ``t_ring_req``]: gain·(w_R − i0·w_wheel), the drive shaft's twist rate referred to the ring
@@ -128,25 +142,7 @@ def active_damping_Nm(w_mg1: float, w_mg2: float, w_wheel: float, gain_Nm_s_rad:
     return gain_Nm_s_rad * (ring_speed(w_mg1, w_mg2, lv) - lv.i0 * w_wheel)
 
 
+@_jit
 def ev_torques(t_ring_req: float, lv: Lever) -> tuple[float, float]:
     """Stage 1 (carrier held by B1): MG2 alone drives the ring, T_R = -i2·T_MG2."""
     return 0.0, -t_ring_req / lv.i2
-
-
-def _build():
-    global _pymax, _pymin, scurve_alpha, bc_torques, estimate_engine_torque, keep_ring_torque, ev_torques
-    global _softplus, scurve_speed, crank_speed_feedback, alpha_at_mg1_torque, ring_speed, active_damping_Nm
-    import numba as _numba
-    _jit = _numba.njit(cache=True)
-    _pymax, _pymin = _jit(_pymax), _jit(_pymin)
-    scurve_alpha, bc_torques, estimate_engine_torque = _jit(scurve_alpha), _jit(bc_torques), \
-        _jit(estimate_engine_torque)
-    _softplus = _jit(_softplus)
-    scurve_speed, crank_speed_feedback, alpha_at_mg1_torque = _jit(scurve_speed), _jit(crank_speed_feedback), \
-        _jit(alpha_at_mg1_torque)
-    keep_ring_torque, ev_torques = _jit(keep_ring_torque), _jit(ev_torques)
-    ring_speed = _jit(ring_speed)
-    active_damping_Nm = _jit(active_damping_Nm)
-
-
-COMPILED = compile_kernels("HEVTWIN_PYTHON_ECU", _build, "controllers.basic_control (BC law)")

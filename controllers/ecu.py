@@ -66,6 +66,7 @@ class ECU:
         self.power_limits_W = power_limits_W
         self.P = law.pack(cfg, lever, engine_map, motor_blocks(mg1, mg2), (mg1.torque_lag_s, mg2.torque_lag_s))
         self.S = law.initial_state(cfg.release_time_s, cfg.ring_demand_Nm)
+        self.state = law.STATE.view(self.S)         # the state by name (the law writes S in place)
         self.map_signed = engine_map["kind"] == "polynomial"
         self.map_band = float(engine_map["band_rad_s"])
 
@@ -96,58 +97,59 @@ class ECU:
         return (f"ECU: the battery-limit search got unusable inputs (speeds {w1!r}, {w2!r} rad/s, "
                 f"u_dc = {u!r} V, limits {chg!r}, {dis!r} W)")
 
-    # --- the state, by name -------------------------------------------------------------------
-    def _pair(self, i):
-        return float(self.S[i]), float(self.S[i + 1])
-
-    def _set_pair(self, i, v):
-        self.S[i], self.S[i + 1] = v
-
-    t_cmd = property(lambda self: self._pair(law.S_CMD1), lambda self, v: self._set_pair(law.S_CMD1, v),
+    # --- the state, by name (law.STATE) ----------------------------------------------------------
+    t_cmd = property(lambda self: (self.state.cmd_mg1, self.state.cmd_mg2),
+                     lambda self, v: self._set_pair("cmd", v),
                      doc="(MG1, MG2) torque commands of the last sample [N·m]")
-    t_est = property(lambda self: self._pair(law.S_EST1), lambda self, v: self._set_pair(law.S_EST1, v),
+    t_est = property(lambda self: (self.state.est_mg1, self.state.est_mg2),
+                     lambda self, v: self._set_pair("est", v),
                      doc="the ECU's model of the motors' actual (lagged) torques [N·m]")
+
+    def _set_pair(self, what, v):
+        v1, v2 = v
+        setattr(self.state, f"{what}_mg1", v1)
+        setattr(self.state, f"{what}_mg2", v2)
 
     @property
     def fired(self) -> bool:
-        return bool(self.S[law.S_FIRED])
+        return bool(self.state.fired)
 
     @property
     def t_fire_s(self) -> float | None:
-        t = float(self.S[law.S_T_FIRE])
+        t = self.state.t_fire_s
         return None if math.isnan(t) else t
 
     @property
     def w_e_filtered(self) -> float | None:
-        return float(self.S[law.S_WF]) if self.S[law.S_HAS_WF] else None
+        return self.state.w_filtered if self.state.has_w_filtered else None
 
     @property
     def limited_by(self) -> str | None:
-        return law.primary_limit(int(self.S[law.S_LIMITED]))
+        return law.primary_limit(int(self.state.limited))
 
     @property
     def stage(self) -> int:
-        return int(self.S[law.S_STAGE])
+        return int(self.state.stage)
 
     @property
     def stage_start_s(self) -> dict:
         """Stage -> the time it began [s], for the stages begun so far."""
-        starts = self.S[law.S_START_EV:law.S_START_ECVT + 1].tolist()
+        starts = self.state.stage_start_s.tolist()
         return {stage: t for stage, t in enumerate(starts, start=1) if not math.isnan(t)}
 
     @property
     def release_time_s(self) -> float:
-        return float(self.S[law.S_RELEASE])
+        return self.state.release_time_s
 
     @release_time_s.setter
     def release_time_s(self, t_s: float) -> None:
-        self.S[law.S_RELEASE] = t_s
+        self.state.release_time_s = t_s
 
     @property
     def ring_demand_Nm(self) -> float:
         """D > 0: the drive torque the ring must deliver, from the next sample."""
-        return float(self.S[law.S_RING])
+        return self.state.ring_demand_Nm
 
     @ring_demand_Nm.setter
     def ring_demand_Nm(self, torque_Nm: float) -> None:
-        self.S[law.S_RING] = torque_Nm
+        self.state.ring_demand_Nm = torque_Nm

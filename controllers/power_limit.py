@@ -159,7 +159,8 @@ def _motor_args(name, mg, omega, u_dc_V):
     ka = mg.__dict__.get("_k_loss_array")
     if ka is None:
         ka = mg._k_loss_array = np.array(k, dtype=float)
-    return np.array((c.omega, c.we, c.psi2, c.id_env, c.t_max)), ka
+    return _kernel.POINT.pack({"omega": c.omega, "we": c.we, "psi2": c.psi2, "id_env": c.id_env,
+                               "t_max": c.t_max}), ka
 
 
 def _search(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, discharge_max_W,
@@ -170,7 +171,10 @@ def _search(T1_cmd, T2_cmd, omega1, omega2, mg1, mg2, u_dc_V, charge_max_W, disc
     per = rule == "per_motor"
     o = _kernel.limit(float(T1_cmd), float(T2_cmd), a1[0], a1[1], a2[0], a2[1], float(u_dc_V),
                       float(charge_max_W), float(discharge_max_W), float(i1), float(i2), float(tol_W), per)
-    T1, T2, P1, P2, D0, C0, shift, scale, feas, evals, lim, pm1, pm2, env1, env2 = o.tolist()
+    r = _kernel.RESULT.view(o)
+    T1, T2, P1, P2, D0, C0, shift, scale = r.T1, r.T2, r.P1, r.P2, r.D0, r.C0, r.shift, r.scale
+    feas, evals, lim, pm1, pm2, env1, env2 = (r.feasible, r.evaluations, r.limit, r.mg1_limit, r.mg2_limit,
+                                              r.mg1_envelope, r.mg2_envelope)
     per_motor = [f"mg{k}_{_LIMIT_NAMES[int(a)]}" for k, a in ((1, pm1), (2, pm2)) if a]
     constraints = per_motor + [n for n, e in (("mg1_envelope", env1), ("mg2_envelope", env2)) if e]
     if lim:

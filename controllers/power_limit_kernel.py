@@ -5,36 +5,54 @@ keeps it interpreted, the reference). The rule is described in controllers/power
 Two :class:`bodies.pmsm.PMSM` motors, whose electrical power ``T·ω + copper + iron + inverter`` is
 the compiled :func:`bodies.pmsm_kernel.losses` (so the whole bracketed false-position search is one
 compiled call). Each motor is passed as its speed context ``m = [omega, we, psi2, id_env, t_max]``
-(feasible contexts only) and its loss parameters ``k = PMSM._k_loss``. The result is a float array,
-decoded into ``info`` by ``controllers.power_limit``:
-
-    [T1, T2, P1, P2, D0, C0 (commanded, after the envelope clip), shift, scale, feasible, evaluations,
-     limit (0 none, 1 discharge, 2 charge), mg1 per-motor limit, mg2 per-motor limit (same codes),
-     mg1 envelope, mg2 envelope]
+(feasible contexts only, layout :data:`POINT`) and its loss parameters ``k = PMSM._k_loss``
+(:data:`bodies.pmsm_kernel.LOSS`). The result is a float array (layout :data:`RESULT`), decoded
+into ``info`` by ``controllers.power_limit``: the torques and powers, the ring and carrier torques
+commanded (after the envelope clip), shift, scale, feasible, evaluations, the battery limit
+(0 none, 1 discharge, 2 charge), each motor's per-motor limit (same codes), each envelope's clip.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from bodies import pmsm_kernel as _pk
-from bodies.jit import compile_kernels
+from bodies.config import CONFIG
+from bodies.jit import kernel
+from bodies.layout import Layout
+
+# HEVTWIN_PYTHON_ECU=1 (or an interpreted PMSM): interpreted, the reference
+COMPILED = CONFIG.compiled("ecu") and _pk.COMPILED
+_jit = kernel(COMPILED)
+
+#: a motor's operating point for the search (of its speed context)
+POINT = Layout("motor_point", ["omega", "we", "psi2", "id_env", "t_max"])
+#: the search's result
+RESULT = Layout("limit_result", ["T1", "T2", "P1", "P2", "D0", "C0", "shift", "scale", "feasible",
+                                 "evaluations", "limit", "mg1_limit", "mg2_limit", "mg1_envelope",
+                                 "mg2_envelope"])
+MP, KL, RE = POINT.index, _pk.LOSS.index, RESULT.index
+RESULT_SIZE = RESULT.size
 
 _MAX_ITER = 60
 NONE, DISCHARGE, CHARGE = 0, 1, 2
 
 
+@_jit
 def _power(T, m, k, u):
-    cu, fe, inv = _pk.losses(T, m[1], u, m[2], m[3], k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7],
-                             k[8], k[9], k[10], k[11], k[12], k[13], k[14], k[15])
-    return T * m[0] + cu + fe + inv
+    cu, fe, inv = _pk.losses(T, m[MP.we], u, m[MP.psi2], m[MP.id_env], k[KL.p], k[KL.Ld], k[KL.Lq], k[KL.lam],
+                             k[KL.Rs], k[KL.i_max], k[KL.c1], k[KL.c2], k[KL.k_h], k[KL.k_e], k[KL.V0],
+                             k[KL.r_on], k[KL.E_sw_ref], k[KL.f_sw], k[KL.I_ref], k[KL.U_ref])
+    return T * m[MP.omega] + cu + fe + inv
 
 
+@_jit
 def _viol(q, lim, cmax, dmax):
     if lim == DISCHARGE:
         return q - dmax
     return -cmax - q
 
 
+@_jit
 def _eval(x, kind, b1, b2, d1, d2, m1, k1, m2, k2, u, lim, cmax, dmax):
     """(violation, a, b, q1, q2). kind 1/2: motor 1/2 alone at x·d; 3: (b1 + x·d1, b2 + x·d2);
     4: (x·d1, x·d2)."""
@@ -54,6 +72,7 @@ def _eval(x, kind, b1, b2, d1, d2, m1, k1, m2, k2, u, lim, cmax, dmax):
     return _viol(q1 + q2, lim, cmax, dmax), a, b, q1, q2
 
 
+@_jit
 def _solve(kind, b1, b2, d1, d2, m1, k1, m2, k2, u, lim, cmax, dmax,
            x_ok, r_ok, pa, pb, pq1, pq2, x_bad, r_bad, tol_W):
     """_solve of controllers.power_limit; (x_ok, violation, a, b, q1, q2, n)."""
@@ -80,6 +99,7 @@ def _solve(kind, b1, b2, d1, d2, m1, k1, m2, k2, u, lim, cmax, dmax,
     return x_ok, r_ok, pa, pb, pq1, pq2, n
 
 
+@_jit
 def one_motor(which, T, m1, k1, m2, k2, u, cmax, dmax, tol_W):
     """limit_one_motor of controllers.power_limit for motor ``which`` (1/2): (T, P, limit, n)."""
     if which == 1:
@@ -97,33 +117,35 @@ def one_motor(which, T, m1, k1, m2, k2, u, cmax, dmax, tol_W):
     return a, q, lim, n + 2
 
 
+@kernel(COMPILED, "float64[:](float64, float64, float64[:], float64[:], float64[:], float64[:], "
+                  "float64, float64, float64, float64, float64, float64, boolean)")
 def limit(T1_cmd, T2_cmd, m1, k1, m2, k2, u, cmax, dmax, i1, i2, tol_W, per_motor):
     """limit_motor_torques of controllers.power_limit (inputs already checked); see the module doc."""
-    out = np.zeros(15)
-    t1m, t2m = m1[4], m2[4]
+    out = np.zeros(RESULT_SIZE)
+    t1m, t2m = m1[MP.t_max], m2[MP.t_max]
     T1 = min(max(T1_cmd, -t1m), t1m)
     T2 = min(max(T2_cmd, -t2m), t2m)
-    out[13] = 1.0 if T1 != T1_cmd else 0.0
-    out[14] = 1.0 if T2 != T2_cmd else 0.0
+    out[RE.mg1_envelope] = 1.0 if T1 != T1_cmd else 0.0
+    out[RE.mg2_envelope] = 1.0 if T2 != T2_cmd else 0.0
     if per_motor:
         T1, P1, pm1, n1 = one_motor(1, T1, m1, k1, m2, k2, u, cmax, dmax, tol_W)
         T2, P2, pm2, n2 = one_motor(2, T2, m1, k1, m2, k2, u, cmax, dmax, tol_W)
-        out[11], out[12] = pm1, pm2
+        out[RE.mg1_limit], out[RE.mg2_limit] = pm1, pm2
     else:
         P1, P2 = _power(T1, m1, k1, u), _power(T2, m2, k2, u)
     P = P1 + P2
     D0 = i1 * T1 + i2 * T2
     C0 = (1.0 - i1) * T1 + (1.0 - i2) * T2
-    out[4], out[5] = D0, C0
-    out[6], out[7], out[8], out[9] = 0.0, 1.0, 1.0, 2.0
+    out[RE.D0], out[RE.C0] = D0, C0
+    out[RE.shift], out[RE.scale], out[RE.feasible], out[RE.evaluations] = 0.0, 1.0, 1.0, 2.0
     if P > dmax:
         lim = DISCHARGE
     elif P < -cmax:
         lim = CHARGE
     else:
-        out[0], out[1], out[2], out[3] = T1, T2, P1, P2
+        out[RE.T1], out[RE.T2], out[RE.P1], out[RE.P2] = T1, T2, P1, P2
         return out
-    out[10] = lim
+    out[RE.limit] = lim
     evals = 2
     a1 = -C0 * i2 / (i2 - i1)
     a2 = C0 * i1 / (i2 - i1)
@@ -157,7 +179,7 @@ def limit(T1_cmd, T2_cmd, m1, k1, m2, k2, u, cmax, dmax, i1, i2, tol_W, per_moto
         rz, za, zb, zq1, zq2 = _eval(0.0, 4, 0.0, 0.0, b1, b2, m1, k1, m2, k2, u, lim, cmax, dmax)
         evals += 1
         if rz > 0.0:
-            out[8] = 0.0
+            out[RE.feasible] = 0.0
             pa, pb, pq1, pq2 = za, zb, zq1, zq2
             scale = 0.0
         else:
@@ -169,24 +191,6 @@ def limit(T1_cmd, T2_cmd, m1, k1, m2, k2, u, cmax, dmax, i1, i2, tol_W, per_moto
         T1, P1, _, n1 = one_motor(1, T1, m1, k1, m2, k2, u, cmax, dmax, 1.0)
         T2, P2, _, n2 = one_motor(2, T2, m1, k1, m2, k2, u, cmax, dmax, 1.0)
         evals += n1 + n2
-    out[0], out[1], out[2], out[3] = T1, T2, P1, P2
-    out[6], out[7], out[9] = s, scale, evals
+    out[RE.T1], out[RE.T2], out[RE.P1], out[RE.P2] = T1, T2, P1, P2
+    out[RE.shift], out[RE.scale], out[RE.evaluations] = s, scale, evals
     return out
-
-
-def _build():
-    global _power, _viol, _eval, _solve, one_motor, limit
-    import numba as _numba
-    _jit = _numba.njit(cache=True)
-    _power = _jit(_power)
-    _viol = _jit(_viol)
-    _eval = _jit(_eval)
-    _solve = _jit(_solve)
-    one_motor = _jit(one_motor)
-    limit = _numba.njit("float64[:](float64, float64, float64[:], float64[:], float64[:], float64[:], "
-                        "float64, float64, float64, float64, float64, float64, boolean)", cache=True)(limit)
-
-
-# HEVTWIN_PYTHON_ECU=1 (or an interpreted PMSM): interpreted, the reference
-COMPILED = _pk.COMPILED and compile_kernels("HEVTWIN_PYTHON_ECU", _build,
-                                             "controllers.power_limit_kernel (battery-limit search)")

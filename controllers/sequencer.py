@@ -12,13 +12,18 @@ plain function compiled in place (``HEVTWIN_PYTHON_ECU=1`` keeps it interpreted)
 """
 from __future__ import annotations
 
-from bodies.jit import compile_kernels
+from bodies.config import CONFIG
+from bodies.jit import kernel
+
+# HEVTWIN_PYTHON_ECU=1: interpreted
+COMPILED = CONFIG.compiled("ecu")
 
 EV, RELEASE, CRANK, ECVT = 1, 2, 3, 4
 TIME_EPS_S = 1e-7   # sample times are sums of solver steps: compare clock times with this slack
 STAGE_NAMES = {EV: "EV", RELEASE: "B1 release", CRANK: "cranking", ECVT: "ECVT"}
 
 
+@kernel(COMPILED)
 def next_stage(stage: int, t_s: float, release_time_s: float, brake_pressure_Pa: float,
                brake_open_pressure_Pa: float, engine_speed_rad_s: float, ignition_speed_rad_s: float) -> int:
     """The stage after this sample's measurements (several stages may pass in one sample; each one
@@ -30,12 +35,3 @@ def next_stage(stage: int, t_s: float, release_time_s: float, brake_pressure_Pa:
     if stage == CRANK and engine_speed_rad_s >= ignition_speed_rad_s:
         stage = ECVT
     return stage
-
-
-def _build():
-    global next_stage
-    import numba as _numba
-    next_stage = _numba.njit(cache=True)(next_stage)
-
-
-COMPILED = compile_kernels("HEVTWIN_PYTHON_ECU", _build, "controllers.sequencer (mode sequence)")

@@ -17,8 +17,11 @@ import math
 
 import numpy as np
 
-from bodies.jit import compile_kernels
+from bodies.config import CONFIG
+from bodies.jit import kernel
 
+# HEVTWIN_PYTHON_METRICS=1: interpreted
+COMPILED = CONFIG.compiled("metrics")
 PAD = 9          # scipy's default pad length for one second-order section: 3·(2·1 + 1)
 
 
@@ -44,6 +47,7 @@ def steady_state(c: tuple) -> tuple[float, float]:
     return z0, B1 - a2 * z0
 
 
+@kernel(COMPILED, "f8[:](f8[:], f8, f8, f8, f8, f8, f8, f8)")
 def _pass(x: np.ndarray, b0: float, b1: float, b2: float, a1: float, a2: float,
           z0: float, z1: float) -> np.ndarray:
     """One biquad pass over x, transposed direct form II, from the state (z0, z1)."""
@@ -55,15 +59,6 @@ def _pass(x: np.ndarray, b0: float, b1: float, b2: float, a1: float, a2: float,
         z1 = b2 * xi - a2 * yi
         y[i] = yi
     return y
-
-
-def _build():
-    global _pass
-    import numba
-    _pass = numba.njit("f8[:](f8[:], f8, f8, f8, f8, f8, f8, f8)", cache=True)(_pass)
-
-
-COMPILED = compile_kernels("HEVTWIN_PYTHON_METRICS", _build, "jerk filter")
 
 
 def filtfilt(c: tuple, x: np.ndarray) -> np.ndarray:

@@ -22,9 +22,8 @@ from bodies.motor_lag import LaggedTorque
 from bodies.layout import DOFS, INDEX
 
 from .parameters import PlantParams
-from .symbolic_loads import LinearInStep, MeanEngineTorque, StepConstant, add_state_torque
+from .symbolic_loads import LinearInStep, MeanEngineTorque, Namespace, StepConstant, add_state_torque
 
-exu.config.suppressWarnings = True
 _POS, _VEL = exu.OutputVariableType.Coordinates, exu.OutputVariableType.Coordinates_t
 
 
@@ -36,6 +35,8 @@ class ExudynPlant:
                  fuse_meshes: bool = True, engine_coupling: str = "implicit", engine_substep_deg: float = 0.0):
         self.p = p
         self.engine = engine
+        exu.config.suppressWarnings = True      # Exudyn's per-step warnings on Python user functions
+        self.names = Namespace()                # this system's symbolic variables
         self.SC = exu.SystemContainer()
         mbs = self.mbs = self.SC.AddSystem()
         self.nodes, self.markers = [], []
@@ -75,7 +76,7 @@ class ExudynPlant:
         # as a symbolic spring-damper force to ground that the solver evaluates at every Newton
         # iterate ("implicit": no per-step Python; its parameters change only at firing); with
         # "explicit" its value at the step's end from the speed at its start is set per step.
-        self.engine_ripple = LinearInStep(initial_Nm=0.0) if engine.RIPPLE else None
+        self.engine_ripple = LinearInStep(self.names("ripple_"), initial_Nm=0.0) if engine.RIPPLE else None
         self._engine_t_end = None
         self._engine_updater = None
         self.mean_torque = None          # the mean engine's implicit torque item (_add_mean_engine)
@@ -108,12 +109,12 @@ class ExudynPlant:
             self.engine_correction, sym = self._add_mean_engine(m_ground, M[INDEX["engine"]])
             self._symbolic.append(sym)
         else:
-            self.engine_const = StepConstant(0.0)
+            self.engine_const = StepConstant(self.names("engine_T"), 0.0)
             self._symbolic.append(self.engine_const.attach(mbs, self.loads["engine"]))
         if self.engine_implicit:
             self.engine_correction, sym = self._add_engine_correction(m_ground, M[INDEX["engine"]])
             self._symbolic.append(sym)
-        self.road_const = StepConstant(self.road_torque(float(v0[INDEX["vehicle"]])))
+        self.road_const = StepConstant(self.names("road_T"), self.road_torque(float(v0[INDEX["vehicle"]])))
         self._symbolic.append(self.road_const.attach(mbs, self.loads["road"]))
         self._n_vehicle = self.nodes[INDEX["vehicle"]]
         self._node_of = {name: self.nodes[INDEX[name]] for name in DOFS}
@@ -122,7 +123,7 @@ class ExudynPlant:
         """The implicit part of the engine torque: K·(q - theta_1) + D·(q_t - omega_1) on the crank
         (:func:`add_state_torque`), its four parameters symbolic variables (``engine_load_updater``
         sets them every step)."""
-        self.engine_lin_prefix = pre = f"elin{id(self)}_"
+        self.engine_lin_prefix = pre = self.names("elin_")
         var = exu.symbolic.variables
         for k in ("K", "D", "th", "w"):
             var.Set(pre + k, 0.0)
@@ -132,7 +133,7 @@ class ExudynPlant:
 
     def _add_mean_engine(self, m_ground: int, m_engine: int):
         """The mean engine's torque as a speed force item on the crank (:class:`MeanEngineTorque`)."""
-        self.mean_torque = MeanEngineTorque(self.mbs, m_ground, m_engine, self.engine, f"emean{id(self)}_")
+        self.mean_torque = MeanEngineTorque(self.mbs, m_ground, m_engine, self.engine, self.names("emean_"))
         return self.mean_torque.obj, self.mean_torque.sym
 
     def engine_torque(self, t: float) -> float:
@@ -141,11 +142,6 @@ class ExudynPlant:
         if self.engine_mean_implicit:
             return self.engine.torque_value(t, self.speed("engine"))
         return self.engine_torque_Nm
-
-    def update_road_load(self) -> None:
-        """The road load at the present vehicle speed, held until the next call (ECU samples)."""
-        w_v = self.mbs.GetNodeOutput(self._n_vehicle, _VEL)
-        exu.symbolic.variables.Set(self.road_const.name, self.road_torque(w_v))
 
     # --- sensors -----------------------------------------------------------------------------
     def add_sensors(self, full: bool = False) -> dict:
@@ -212,8 +208,7 @@ class ExudynPlant:
         else:
             step = engine.float_stepper()
         ripple, var_set = self.engine_ripple, exu.symbolic.variables.Set
-        pre = ripple.prefix
-        k_t0, k_h, k_T0, k_T1 = pre + "t0", pre + "h", pre + "T0", pre + "T1"
+        k_t0, k_T0, k_T1 = ripple.keys              # LinearInStep's variables, set here without a call
 
         def update_ripple(t: float, h: float, w_e: float) -> float:
             th = get_node(n, _POS)
@@ -221,11 +216,9 @@ class ExudynPlant:
             if t_start is None:
                 t_start = engine.torque(th, w_e)
             T = self._engine_t_end = self.engine_torque_Nm = step(th, w_e, h)
-            # LinearInStep.set inlined
+            if h != ripple.h:
+                ripple.set_step(h)
             var_set(k_t0, t)
-            if h != ripple._h:
-                ripple._h = h
-                var_set(k_h, h)
             var_set(k_T0, t_start)
             var_set(k_T1, T)
             return th
@@ -256,14 +249,19 @@ class ExudynPlant:
             mbs.SetLoadParameter(ld, "loadUserFunction", 0)
         self._symbolic = []
         self.SC.Reset()
+        self.names.release()
 
     def update_brake(self, t: float) -> None:
         """Advance the B1 line pressure; push new capacities to Exudyn only when they change."""
         if self.b1_pressure.advance(t):
-            open_now = self.b1_pressure.value <= self.p.brake["return_spring_pressure_Pa"]
-            if not (open_now and self._b1_open):
-                brake.set_pressure(self.mbs, self.b1, self.b1_pressure.value, self.p.brake)
-            self._b1_open = open_now
+            self.push_brake()
+
+    def push_brake(self) -> None:
+        """The B1 item's capacities for the line pressure just advanced (none while it stays open)."""
+        open_now = self.b1_pressure.value <= self.p.brake["return_spring_pressure_Pa"]
+        if not (open_now and self._b1_open):
+            brake.set_pressure(self.mbs, self.b1, self.b1_pressure.value, self.p.brake)
+        self._b1_open = open_now
 
     def brake_torque(self) -> float:
         """Torque of B1 on the carrier [N·m] (Exudyn force f acts -f on the ground side)."""

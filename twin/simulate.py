@@ -1,7 +1,7 @@
 """Run one scenario: the driver of a run (wiring, time, inputs and outputs, lifecycle).
 
 The simulator owns time: Exudyn's pre-step callback samples the ECU every ``control.sample_time_s``
-(twin/sampler.py, compiled or reference), advances the brake pressure and, for the crank-angle
+(twin/sampler.py: one call of twin.sample_kernel, compiled or interpreted), advances the brake pressure and, for the crank-angle
 engine, the gas states every solver step; loads are user functions evaluated by the solver. The
 parts it drives: the components (twin/assembly.py), the plant (twin/plant.py), the solver settings
 and retry policy (twin/solver.py), the record (twin/recorder.py).
@@ -20,6 +20,7 @@ from .assembly import build_components, end_time_on_grid
 from .errors import ScenarioError, SimulationError
 from .plant import ExudynPlant
 from .recorder import EcuLog, RawRun, collect_series, outputs, raw_run
+from .sample_kernel import MEASURED, divergence_message
 from .sampler import make_sampler
 from .scenario import Scenario
 from .solver import NEWTON_FAILURE, with_retry
@@ -27,6 +28,7 @@ from .stepping import ChunkedSolver
 
 __all__ = ["RawRun", "Simulation", "simulate"]
 _VEL = exu.OutputVariableType.Coordinates_t
+_ENGINE_BOUND = MEASURED["engine"]
 
 
 class Simulation:
@@ -86,7 +88,7 @@ class Simulation:
         self._bind_pre_step()
         plant.mbs.SetPreStepUserFunction(self._pre_step)
         plant.mbs.Assemble()
-        self.sampler = make_sampler(self)          # the compiled per-sample chain, or the reference
+        self.sampler = make_sampler(self)          # the per-sample chain
         self._ecu_sample = self.sampler.sample
         self.stepper = ChunkedSolver(sc, plant.mbs, self.end_cap)
         self._on_step = self.stepper.on_step        # the pre-step's hook (bound before any step)
@@ -167,7 +169,7 @@ class Simulation:
         state = self.state
         wall0 = time.perf_counter()
         ok = True
-        self.sampler.pull()             # the objects hold the state between calls
+        self.sampler.pull()             # the motors' lag objects hold their state between calls
         try:
             ok = self.stepper.solve(self._steps_done, k)
         except Exception as exc:  # Exudyn raises on Newton failure; user-function errors land here too
@@ -190,8 +192,7 @@ class Simulation:
     # --- one solver step ------------------------------------------------------------------------
     def _bind_pre_step(self) -> None:
         plant = self.plant
-        self._b1_pressure = plant.b1_pressure
-        self._update_brake = plant.update_brake
+        self._advance_brake, self._push_brake = plant.b1_pressure.advance, plant.push_brake
         self._get_node = plant.mbs.GetNodeOutput
         self._n_engine = plant.nodes[INDEX["engine"]]
         self._update_engine_load = plant.engine_load_updater()
@@ -225,8 +226,8 @@ class Simulation:
             return False
         try:
             w_e = self._get_node(self._n_engine, _VEL)
-            if not abs(w_e) < 1e4:         # also catches NaN: stop before the engine model sees it
-                self.state["stop"] = f"run diverged at t = {t:.4f} s (engine speed {w_e:.3g} rad/s)"
+            if not abs(w_e) < _ENGINE_BOUND:     # the sample's rule (NaN too): stop before the engine model sees it
+                self.state["stop"] = divergence_message(t, "engine", w_e)
                 return False
             h = self.h
             self._update_engine_load(t - h, h, w_e)
@@ -256,11 +257,8 @@ class Simulation:
             if t0 + 0.5 * self.h >= state["next"]:      # this ECU sample (half a step of slack)
                 if not self._ecu_sample(t0):
                     return False
-            bp = self._b1_pressure
-            if abs(bp.value - bp.cmd) < 1.0:       # settled: HydraulicPressure.advance only keeps the time
-                bp.t = t
-            else:
-                self._update_brake(t)
+            if self._advance_brake(t):          # bodies.brake.HydraulicPressure: held once settled
+                self._push_brake()
             return True
         except Exception as exc:        # a component model refused its inputs: stop cleanly
             self.state["stop"] = f"run failed at t = {t:.4f} s: {type(exc).__name__}: {exc}"

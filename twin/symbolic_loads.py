@@ -4,28 +4,63 @@ as a spring-damper force to ground, and the mean engine's torque as such a force
 wires them)."""
 from __future__ import annotations
 
+import weakref
+
 import exudyn as exu
 from exudyn.itemInterface import CoordinateSpringDamper
 
+
+class Namespace:
+    """The prefix of one system's symbolic variables. Exudyn's variables are one table per process,
+    so two systems alive at once need different names; each takes the lowest number no live system
+    holds (a run alone in its process always has the same names, whatever ran before it) and gives
+    it back in :meth:`release` (or when it is collected)."""
+
+    _taken: set[int] = set()
+
+    def __init__(self):
+        n = 0
+        while n in Namespace._taken:
+            n += 1
+        Namespace._taken.add(n)
+        self.number = n
+        self.prefix = f"s{n}_"
+        self._finalizer = weakref.finalize(self, Namespace._taken.discard, n)
+
+    def __call__(self, name: str) -> str:
+        """The variable ``name`` of this system."""
+        return self.prefix + name
+
+    def release(self) -> None:
+        self._finalizer()
+
+
 class LinearInStep:
     """A torque linear in time over the present solver step, T0 + (T1 - T0)·(t - t0)/h, as an
-    Exudyn symbolic load function whose four parameters the pre-step sets."""
+    Exudyn symbolic load function whose four parameters the pre-step sets (:meth:`set`)."""
 
-    _count = 0
-
-    def __init__(self, initial_Nm: float = 0.0):
-        LinearInStep._count += 1
-        self.prefix = f"lin{LinearInStep._count}_"
+    def __init__(self, prefix: str, initial_Nm: float = 0.0):
+        self.prefix = prefix
+        #: the variables of the step's start time, its start and end torques (set every step);
+        #: the step's length is set apart (:meth:`set_step`: it rarely changes)
+        self.keys = (prefix + "t0", prefix + "T0", prefix + "T1")
+        self.h = None
         self.set(0.0, 1.0, initial_Nm, initial_Nm)
 
+    def set_step(self, h: float) -> None:
+        """The step's length h [s]."""
+        self.h = h
+        exu.symbolic.variables.Set(self.prefix + "h", h)
+
     def set(self, t0: float, h: float, t_start_Nm: float, t_end_Nm: float) -> None:
-        var_set, pre = exu.symbolic.variables.Set, self.prefix
-        var_set(pre + "t0", t0)
-        if h != getattr(self, "_h", None):        # the step rarely changes: one set fewer per step
-            self._h = h
-            var_set(pre + "h", h)
-        var_set(pre + "T0", t_start_Nm)
-        var_set(pre + "T1", t_end_Nm)
+        """The step [t0, t0 + h] and the torques at its ends [N·m]. (A pre-step on the hot path sets
+        ``keys`` itself, and calls set_step when h changes: the same variables, no call.)"""
+        if h != self.h:
+            self.set_step(h)
+        var_set, (k_t0, k_T0, k_T1) = exu.symbolic.variables.Set, self.keys
+        var_set(k_t0, t0)
+        var_set(k_T0, t_start_Nm)
+        var_set(k_T1, t_end_Nm)
 
     def attach(self, mbs, load: int):
         from exudyn.advancedUtilities import CreateSymbolicUserFunction
@@ -41,13 +76,10 @@ class LinearInStep:
 
 class StepConstant:
     """A torque constant over the present solver step, as an Exudyn symbolic load function of
-    one variable that the pre-step sets (cheaper than SetLoadParameter's keyword dispatch)."""
+    one variable (``name``) that the pre-step sets (cheaper than SetLoadParameter's keyword dispatch)."""
 
-    _count = 0
-
-    def __init__(self, initial_Nm: float = 0.0):
-        StepConstant._count += 1
-        self.name = f"const{StepConstant._count}_T"
+    def __init__(self, name: str, initial_Nm: float = 0.0):
+        self.name = name
         exu.symbolic.variables.Set(self.name, initial_Nm)
 
     def attach(self, mbs, load: int):

@@ -33,3 +33,29 @@ def test_the_switch_reaches_every_kernel():
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-1000:]
     assert out.stdout.split() == ["False"] * 9
+
+
+def test_the_cylinder_switch_reaches_the_cylinder_kernel():
+    code = "import bodies.cylinder.kernel as k; print(k._COMPILED)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**os.environ, "HEVTWIN_PYTHON_CYLINDER": "1"},
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-1000:]
+    assert out.stdout.split() == ["False"]
+
+
+def test_the_environment_is_read_in_one_place():
+    """No module reads a HEVTWIN_ variable but bodies/config.py (docs/run.md, "Configuration"), and
+    every variable it reads is documented there."""
+    import re
+    bad = []
+    for pkg in ("bodies", "controllers", "twin"):
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            if path == ROOT / "bodies" / "config.py":
+                continue
+            text = path.read_text()
+            if re.search(r"(environ|getenv)[^\n]*HEVTWIN_|HEVTWIN_[A-Z_]*['\"]\s*\]", text):
+                bad.append(str(path.relative_to(ROOT)))
+    assert bad == []
+    from bodies.config import VARIABLES
+    doc = (ROOT / "docs" / "run.md").read_text()
+    assert all(f"`{v}`" in doc for v in VARIABLES.values())

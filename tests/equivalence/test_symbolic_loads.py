@@ -133,7 +133,7 @@ def _crank_run(engine, w0, h, t_end, implicit):
         _solve(mbs, h, t_end)
     else:                   # the previous coupling: torque at the step's end from the speed at its start
         from exudyn.itemInterface import LoadCoordinate
-        const = StepConstant(0.0)
+        const = StepConstant("test_crank_T", 0.0)
         ld = mbs.AddLoad(LoadCoordinate(markerNumber=m, load=0.0))
         sym = const.attach(mbs, ld)
 
@@ -190,3 +190,18 @@ def test_twin_mean_engine_torque_output_is_the_items_force():
     ref = np.array([e.torque_value(t, w) for t, w in zip(s["t"], s["w_engine"])])
     np.testing.assert_allclose(s["T_engine"], ref, rtol=1e-12, atol=1e-9)
     assert np.all(s["T_road"] < 0)          # the road load (held between ECU samples) brakes
+
+
+def test_a_systems_variable_names_are_its_own_and_deterministic():
+    """Each live system's variables have their own prefix, the lowest free one: a run alone in its
+    process has the same names whatever ran before it."""
+    from twin.symbolic_loads import Namespace
+    a = Namespace()
+    b = Namespace()
+    assert a.prefix != b.prefix and a("x") == a.prefix + "x"
+    n = a.number
+    a.release()
+    c = Namespace()
+    assert c.number == n
+    b.release()
+    c.release()

@@ -28,7 +28,7 @@ def make_ecu(rate=None, limits=(52.3e3, 78.8e3), mg2=MG2):
 
 
 def test_filtered_derivative_of_ramp_converges_to_slope():
-    S, ts = np.zeros(3), 1e-3
+    S, ts = ecu_kernel.FILTER.zeros(), 1e-3           # one filter's state, at offset 0
     for k in range(200):
         v = ecu_kernel.derivative(S, 0, 3.0 * k * ts, ts / (5e-3 + ts), ts)
     assert v == pytest.approx(3.0, rel=1e-6)

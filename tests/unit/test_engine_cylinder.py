@@ -501,44 +501,59 @@ def test_step_reproduces_the_reference_trajectory(settings, ref):
     assert d["n_combustions"] == ref["n_combustions"]
 
 
-@pytest.mark.skipif(not ec._COMPILED, reason="numba not available")
-def test_compiled_step_equals_the_interpreted_kernel(monkeypatch):
-    """The numba machine code and the same kernel run as Python (as without numba) give the same trajectory."""
-    def run():
-        eng = make(manifold_pressure_kPa=80.0)
-        assert isinstance(eng._st, np.ndarray) == ec._COMPILED
-        eng.build_maps()
-        th, w, out = 0.0, 900 * RPM, []
-        for i in range(1500):
-            out.append(eng.step(th, w, 1e-4, 50.0))
-            th += w * 1e-4
-            if i == 200:
-                eng.fire(70.0)
-        d = eng.diagnostics()
-        return out, [d[k] for k in ("pressure_Pa", "temperature_K", "mass_kg", "work_J", "wall_heat_J",
-                                    "enthalpy_in_exhaust_J", "mass_in_blowby_kg", "combustion_heat_J")]
-    compiled = run()
-    for name in ("_advance", "_advance_sub", "_run_steps", "_friction_from_table", "_friction_slope",
-                 "_friction_cell", "_psi", "_gas_in", "_gas_out"):
-        plain = getattr(kernel, name).py_func       # the plain-Python reference beside the compiled kernel
-        monkeypatch.setattr(kernel, name, plain)    # (the kernel's functions call each other here)
-        monkeypatch.setattr(ec, name, plain, raising=False)   # (the engine class calls some of them here)
-    monkeypatch.setattr(ec, "_COMPILED", False)         # state in lists: the module without numba
-    interpreted = run()
-    assert interpreted[0] == pytest.approx(compiled[0], rel=1e-12, abs=1e-12)
-    for a, b in zip(interpreted[1], compiled[1]):
-        assert a == pytest.approx(b, rel=1e-12)
+_KERNEL_RUN = """
+import json, sys
+import numpy as np
+sys.path.insert(0, "tests/unit")
+from test_engine_cylinder import make, RPM
+eng = make(manifold_pressure_kPa=80.0)
+eng.build_maps()
+th, w, out = 0.0, 900 * RPM, []
+for i in range(1500):
+    out.append(eng.step(th, w, 1e-4, 50.0))
+    th += w * 1e-4
+    if i == 200:
+        eng.fire(70.0)
+d = eng.diagnostics()
+print(json.dumps([isinstance(eng._st, np.ndarray), [float(x).hex() for x in out],
+                  [[float(x).hex() for x in d[k]] for k in ("pressure_Pa", "temperature_K", "mass_kg", "work_J",
+                   "wall_heat_J", "enthalpy_in_exhaust_J", "mass_in_blowby_kg", "combustion_heat_J")]]))
+"""
+
+
+@pytest.mark.skipif(not ec._COMPILED, reason="numba not available (or HEVTWIN_PYTHON_CYLINDER set)")
+def test_compiled_step_equals_the_interpreted_kernel():
+    """The numba machine code and the same kernel run as Python (HEVTWIN_PYTHON_CYLINDER=1, a fresh
+    interpreter: the state in lists, as without numba) give the same trajectory, bit for bit."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[2]
+    runs = []
+    for switch in ("0", "1"):
+        proc = subprocess.run([sys.executable, "-c", _KERNEL_RUN], cwd=root, capture_output=True, text=True,
+                              env={**os.environ, "HEVTWIN_PYTHON_CYLINDER": switch}, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    (array_c, out_c, diag_c), (array_i, out_i, diag_i) = runs
+    assert array_c and not array_i
+    assert out_i == out_c
+    assert diag_i == diag_c
 
 
 def test_kernel_reads_its_constants_by_name():
-    """_advance reads kc[i] into locals named as _KC_NAMES[i] (the vector is built by name)."""
+    """The kernel reads the step constants by their declared names (state.KC), never by position;
+    the engine builds the vector by the same names."""
     import inspect
     import re
     from bodies.cylinder import kernel
-    fns = [getattr(f, "py_func", f) for f in (kernel._advance, kernel._friction_cell)]
-    pairs = re.findall(r"^\s+(\w+) = kc\[(\d+)\]$", "".join(inspect.getsource(f) for f in fns), re.M)
-    assert sorted(int(i) for _, i in pairs) == list(range(len(ec._KC_NAMES)))
-    assert all(ec._KC_NAMES[int(i)] == name for name, i in pairs)
+    src = inspect.getsource(kernel)
+    assert re.findall(r"kc\[\d+\]", src) == []
+    used = set(re.findall(r"kc\[K\.(\w+)\]", src))
+    assert used <= set(ec._KC_NAMES)
+    assert tuple(kernel.KC.names) == tuple(ec._KC_NAMES)
 
 
 @pytest.mark.parametrize("ivc, ivo, evo, evc", [(0.0, -10.0, 490.0, 730.0), (50.0, -10.0, 490.0, 730.0),

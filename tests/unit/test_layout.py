@@ -102,7 +102,7 @@ def workflow(name: str) -> str | None:
 #: a workflow folder imports the shared rooms (the batch engine runs/, options.py) and itself, and
 #: only these others: validate checks the calibration targets and reruns the study set, and the
 #: figures draw the FMU against a run
-WORKFLOW_USES = {"validate": {"calibrate", "study"}, "figures": {"fmu"}}
+WORKFLOW_USES = {"validate": {"calibrate", "study"}, "figures": {"fmu"}, "calibrate": {"compare"}}
 
 
 def test_workflows_meet_only_in_the_shared_rooms():

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from twin.outdir import MANIFEST
+
 from twin.workflows.runs import executors
 from twin.workflows.runs.table import read_table
 from twin.workflows.study.study import run_study
@@ -137,19 +139,25 @@ def test_dask_worker_killed_mid_study_retry_or_failed_row_then_resume(tmp_path, 
 
 # --- one study per output folder ------------------------------------------------------------
 def test_second_study_on_a_busy_folder_refuses_in_one_line(tmp_path):
-    study, out = sweep_study(tmp_path, range(20, 100, 10), end_time_s=2.0), tmp_path / "out"
-    first = subprocess.Popen(cli("study", study, "--workers", "1", "--out", out), env=ENV,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    """The first study is another process holding the folder's lock as a running study does (and
+    keeping it until the test ends, however slow the machine), so the second study meets it."""
+    study, out = sweep_study(tmp_path, [20, 30]), tmp_path / "out"
+    out.mkdir()
+    (out / MANIFEST).write_text('{"written_by": "hevtwin", "files": []}\n')
+    hold = ("import sys, time; from pathlib import Path; from twin.workflows.runs.lock import FolderLock\n"
+            "with FolderLock(Path(sys.argv[1])):\n    print('held', flush=True); time.sleep(600)\n")
+    first = subprocess.Popen([sys.executable, "-c", hold, str(out)], env=ENV, stdout=subprocess.PIPE, text=True)
     try:
-        assert wait_for(lambda: (out / ".study.lock").is_file(), 60)
+        assert first.stdout.readline().strip() == "held"
         second = subprocess.run(cli("study", study, "--workers", "1", "--out", out), env=ENV,
-                                capture_output=True, text=True, timeout=120)
-        assert first.poll() is None, "the first study ended before the second one was tried"
+                                capture_output=True, text=True, timeout=300)
+        assert first.poll() is None
     finally:
         first.kill()
         first.wait()
     assert second.returncode == 2
-    err = second.stderr.strip()
+    # (a fresh checkout's first process also says once that it compiles the numba kernels)
+    err = "\n".join(ln for ln in second.stderr.strip().splitlines() if "compiling the numba kernels" not in ln)
     assert "\n" not in err and "Traceback" not in err
     assert f"is in use by another study (PID {first.pid}" in err and ".study.lock" in err
 

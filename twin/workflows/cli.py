@@ -16,6 +16,7 @@ import sys
 
 from twin.errors import HevtwinError
 from twin.workflows.calibrate import cli as calibrate_cli
+from twin.workflows.compare import cli as compare_cli
 from twin.workflows.optimize import cli as optimize_cli
 from twin.workflows.fmu import cli as fmu_cli
 from twin.workflows.modes import cli as modes_cli
@@ -37,6 +38,7 @@ SUBCOMMANDS = (
     optimize_cli.add_subcommand,     # hevtwin optimize:  twin/workflows/optimize/
     fmu_cli.add_subcommand,          # hevtwin fmu:       twin/workflows/fmu/
     modes_cli.add_subcommand,        # hevtwin modes:     twin/workflows/modes/
+    compare_cli.add_subcommand,      # hevtwin compare:   twin/workflows/compare/ (and calibrate --trace)
 )
 
 
@@ -60,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
         print("hevtwin: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # a bug, not bad input: still one line unless debugging
-        if os.environ.get("HEVTWIN_DEBUG"):
+        from bodies.config import CONFIG        # HEVTWIN_DEBUG, read once there
+        if CONFIG.debug:
             raise
         print(f"hevtwin: internal error: {type(exc).__name__}: {exc} (HEVTWIN_DEBUG=1 for the traceback)",
               file=sys.stderr)

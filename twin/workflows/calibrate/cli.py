@@ -46,6 +46,9 @@ def cmd_posterior(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
+    from twin.workflows.compare.cli import cmd_calibrate_trace, trace_requested
+    if trace_requested(args):                 # --trace FILE: fit to a recording (docs/trace.md)
+        return cmd_calibrate_trace(args, default_out=args.trace_out_default)
     if args.cv is not None:
         return cmd_cv(args)
     if args.posterior:
@@ -116,3 +119,5 @@ def add_subcommand(sub) -> None:
     c.add_argument("--rounds", type=int, default=2, metavar="N", help="with --posterior: later rounds (2)")
     c.add_argument("--steps", type=int, default=3000, metavar="N", help="with --posterior: emcee steps per round (3000)")
     c.set_defaults(func=cmd_calibrate)
+    from twin.workflows.compare.cli import add_trace_arguments     # --trace FILE and its options
+    add_trace_arguments(c)

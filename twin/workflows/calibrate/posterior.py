@@ -200,6 +200,8 @@ def sample(prob: Problem, emu: Emulator, u_start: np.ndarray, walkers: int, step
     s.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()    # reproducible
     s.run_mcmc(p0, steps, progress=False)
     chain = s.get_chain(discard=burn)                       # (steps - burn, walkers, d)
+    import logging
+    logging.getLogger("emcee").setLevel(logging.ERROR)      # a short chain's estimate: recorded below, not shouted
     tau = emcee.autocorr.integrated_time(chain, quiet=True)
     diag = {"walkers": walkers, "steps": steps, "burn_in": burn,
             "acceptance": float(np.mean(s.acceptance_fraction)),
@@ -220,67 +222,100 @@ def split_rhat(chain: np.ndarray) -> np.ndarray:
 
 
 # --- the command ----------------------------------------------------------------------------------
+def sequential_posterior(prob: Problem, evaluate_points, u_first: np.ndarray, design_n: int, round_n: int,
+                         rounds: int, walkers: int, steps: int, seed: int, log=print,
+                         us: list | None = None, ach: list | None = None) -> dict:
+    """The sequential design and the posterior on its emulator. ``evaluate_points(list of u)`` gives
+    each point's achieved metrics {target: {j_max, t_start, status}} (the twin's runs, or a stand-in);
+    ``us``/``ach``: points evaluated before (a resumed design), reused in order."""
+    from scipy.stats import qmc
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(1):       # small matrices: BLAS threads only contend (20x slower on 2 loaded cores)
+        return _sequential(prob, evaluate_points, u_first, design_n, round_n, rounds, walkers, steps, seed, log,
+                           list(us or []), list(ach or []), qmc)
+
+
+def _sequential(prob, evaluate_points, u_first, design_n, round_n, rounds, walkers, steps, seed, log, us, ach, qmc):
+    rng = np.random.default_rng(seed)
+    flat = None
+    plan = [("latin hypercube of the prior box", design_n)] + [("posterior draws", round_n)] * rounds
+    have = 0
+    for r, (what, n) in enumerate(plan):
+        have += n + (1 if r == 0 else 0)
+        if len(us) < have:                     # this round's points not all evaluated yet
+            need = have - len(us)
+            if r == 0:
+                new = [u_first] + list(qmc.LatinHypercube(d=len(prob.names), seed=seed).random(n))
+                new = new[len(new) - need:]
+            else:
+                pick = flat[rng.choice(len(flat), size=need, replace=False), :len(prob.names)]
+                new = list(np.clip(pick, 0.0, 1.0))
+            log(f"round {r}: {what}, {need} points ({need * len(prob.targets)} runs)")
+            ach += evaluate_points(new)
+            us += new
+        X = np.array(us)
+        rows = [prob.row(a) for a in ach]
+        Y = np.array([y for y, _ in rows])
+        started = np.array([s for _, s in rows])
+        log(f"round {r}: emulator of {Y.shape[1]} outputs on {len(X)} points ({started.sum()} all started)")
+        emu = Emulator(X, Y, started, seed=seed)
+        flat, diag = sample(prob, emu, best_point(prob, emu, X), walkers, steps, steps // 3, seed + r)
+    return {"us": us, "achieved": ach, "X": X, "Y": Y, "started": started, "emulator": emu,
+            "flat": flat, "diagnostics": diag}
+
+
+def best_point(prob: Problem, emu: Emulator, X: np.ndarray) -> np.ndarray:
+    """The design point of highest posterior on the emulator (sigmas at 0.1, 0.05): the walkers' start."""
+    Z = np.column_stack([X, np.full(len(X), math.log(0.1)), np.full(len(X), math.log(0.05))])
+    return X[int(np.argmax(log_posterior(prob, emu, Z)))]
+
+
+def emulator_validation(prob: Problem, X, Y, started, n_held: int, seed: int) -> dict:
+    """Per output, the error of an emulator fitted without the last ``n_held`` design points on
+    them (they lie where the posterior is): RMS in log units, its mean predicted sd, and the share
+    within two predicted sd."""
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(1):
+        held = Emulator(X[:-n_held], Y[:-n_held], started[:-n_held], seed=seed)
+        mu, sd = held.predict(X[-n_held:])
+    err = mu - Y[-n_held:]
+    out = {}
+    for k, (t, m) in enumerate(prob.outputs):
+        ok = np.isfinite(err[:, k])
+        if ok.any():
+            out[f"{t}.{m}"] = {"rms_log": float(np.sqrt(np.mean(err[ok, k] ** 2))),
+                               "mean_sd_log": float(np.mean(sd[ok, k])),
+                               "within_2sd": float(np.mean(np.abs(err[ok, k]) <= 2 * sd[ok, k]))}
+    return out
+
+
 def calibrate_posterior(out: Path, design_n: int = 160, round_n: int = 100, rounds: int = 2,
                         walkers: int = 64, steps: int = 3000, draws: int = 400, workers: int | None = None,
                         log=print, seed: int = 3) -> dict:
     """The sequential design, the emulator, the posterior and its files (see the module docstring)."""
     from concurrent.futures import ProcessPoolExecutor
     import multiprocessing as mp
-    from scipy.stats import qmc
     from twin import outdir
-    sp = spec()
-    prob = Problem(sp)
+    prob = Problem(spec())
     design_path = out / "design.jsonl"
     outdir.adopt(design_path)
     t0 = time.perf_counter()
     us, ach = read_design(design_path, prob)
-    runs_before = len(us)
+    before = len(us)
     u_fit = prob.u_of({n: p.get("value", 0.5 * (p["lo"] + p["hi"])) for n, p in prob.params.items()})
-    rng = np.random.default_rng(seed)
-    emu, flat, diag = None, None, None
-    plan = [("latin hypercube of the prior box", design_n)] + [("posterior draws", round_n)] * rounds
     with ProcessPoolExecutor(workers or mp.cpu_count(), mp_context=mp.get_context("spawn")) as pool:
-        have = 0
-        for r, (what, n) in enumerate(plan):
-            have += n + (1 if r == 0 else 0)
-            if len(us) < have:                     # this round's points not all evaluated yet
-                need = have - len(us)
-                if r == 0:
-                    new = [u_fit] + list(qmc.LatinHypercube(d=len(prob.names), seed=seed).random(n))
-                    new = new[len(new) - need:]
-                else:
-                    pick = flat[rng.choice(len(flat), size=need, replace=False), :len(prob.names)]
-                    new = list(np.clip(pick, 0.0, 1.0))
-                log(f"round {r}: {what}, {need} points ({need * len(prob.targets)} runs)")
-                ach += evaluate(prob, new, pool, log, design_path)
-                us += new
-            X = np.array(us)
-            rows = [prob.row(a) for a in ach]
-            Y = np.array([y for y, _ in rows])
-            started = np.array([s for _, s in rows])
-            log(f"round {r}: emulator of {Y.shape[1]} outputs on {len(X)} points ({started.sum()} all started)")
-            emu = Emulator(X, Y, started, seed=seed)
-            flat, diag = sample(prob, emu, u_fit, walkers, steps, steps // 3, seed + r)
-    # the emulator's error where the posterior is: the last round's points, predicted by an emulator
-    # fitted without them
-    n_last = round_n if rounds else max(len(us) // 5, 1)
-    Xtr, Ytr, str_ = X[:-n_last], Y[:-n_last], started[:-n_last]
-    held = Emulator(Xtr, Ytr, str_, seed=seed)
-    mu, sd = held.predict(X[-n_last:])
-    err = mu - Y[-n_last:]
-    validation = {}
-    for k, (t, m) in enumerate(prob.outputs):
-        ok = np.isfinite(err[:, k])
-        if ok.any():
-            validation[f"{t}.{m}"] = {"rms_log": float(np.sqrt(np.mean(err[ok, k] ** 2))),
-                                      "mean_sd_log": float(np.mean(sd[ok, k])),
-                                      "within_2sd": float(np.mean(np.abs(err[ok, k]) <= 2 * sd[ok, k]))}
+        res = sequential_posterior(prob, lambda new: evaluate(prob, new, pool, log, design_path), u_fit,
+                                   design_n, round_n, rounds, walkers, steps, seed, log, us, ach)
+    n_held = round_n if rounds else max(len(res["us"]) // 5, 1)
+    validation = emulator_validation(prob, res["X"], res["Y"], res["started"], n_held, seed)
+    flat = res["flat"]
     picks = flat[np.linspace(0, len(flat) - 1, draws).round().astype(int)]
+    n = len(res["us"])
     record = {"sampler": "emcee (ensemble, DE + snooker moves) on a Gaussian-process emulator (scikit-learn)",
-              "design_points": len(us), "design_runs": len(us) * len(prob.targets),
-              "design_points_this_call": len(us) - runs_before, "rounds": rounds,
-              "wall_s": time.perf_counter() - t0, "diagnostics": diag, "emulator_validation": validation,
-              "parameters": prob.names, "draws": draws}
+              "design_points": n, "design_runs": n * len(prob.targets), "design_points_this_call": n - before,
+              "design_points_all_started": int(res["started"].sum()), "rounds": rounds,
+              "wall_s": time.perf_counter() - t0, "diagnostics": res["diagnostics"],
+              "emulator_validation": validation, "parameters": prob.names, "draws": draws}
     write_draws(out / "posterior.csv", prob, picks, record)
     outdir.write_text(out / "posterior.json", json.dumps(record, indent=1) + "\n")
     corner_plot(out / "posterior_corner.png", prob, flat)
