@@ -18,7 +18,7 @@ from twin.scenario import Scenario
 
 from .lock import FolderLock
 from .progress import Progress
-from .table import RESULT_COLUMNS, TABLE, TableWriter, damage_note, result_cells, scan_table
+from .table import DRAW_KEY, RESULT_COLUMNS, TABLE, TableWriter, columns, damage_note, result_cells, scan_table
 
 
 @dataclass
@@ -32,15 +32,20 @@ class Run:
     tree: dict | None         # the resolved scenario (None if a value was rejected)
     hash: str                 # resolved scenario hash ("" if rejected)
     error: str = ""           # why the scenario was rejected
+    draw: int | None = None   # the posterior draw's index (hevtwin study --posterior), None: nominal
 
-    def key_cells(self) -> dict[str, str]:
-        return {"run": str(self.index), "study": self.study, "factor": self.factor,
-                "value": json.dumps(self.value, ensure_ascii=False), "point": self.point or "",
-                "overrides": json.dumps(self.overrides, ensure_ascii=False)}
+    def key_cells(self, draws: bool = False) -> dict[str, str]:
+        """The key columns; ``draws``: with the draw column (table.DRAW_COLUMNS)."""
+        cells = {"run": str(self.index), "study": self.study, "factor": self.factor,
+                 "value": json.dumps(self.value, ensure_ascii=False), "point": self.point or "",
+                 "overrides": json.dumps(self.overrides, ensure_ascii=False)}
+        if draws:
+            cells[DRAW_KEY] = "" if self.draw is None else str(self.draw)
+        return cells
 
 
 def make_run(index: int, study: str, factor: str, value: Any, point: str | None, base: Scenario,
-             varied: dict[str, Any], fixed: dict[str, Any] | None = None) -> Run:
+             varied: dict[str, Any], fixed: dict[str, Any] | None = None, draw: int | None = None) -> Run:
     """One run: ``base`` with ``varied`` applied (a value the scenario rejects is the run's error).
 
     ``fixed`` is what the base already carries on top of its file; the row's ``overrides`` column
@@ -52,7 +57,7 @@ def make_run(index: int, study: str, factor: str, value: Any, point: str | None,
         tree, h, err = sc.to_tree(), sc.hash(), ""
     except ScenarioError as exc:
         tree, h, err = None, "", one_line(exc)
-    return Run(index, study, factor, value, point, {**(fixed or {}), **varied}, tree, h, err)
+    return Run(index, study, factor, value, point, {**(fixed or {}), **varied}, tree, h, err, draw)
 
 
 def finished_cells(rows: list[dict[str, str]]) -> dict[str, dict[str, str]]:
@@ -74,13 +79,16 @@ def execute_runs(runs: list[Run], table: Path, workers: int | None = None, sched
     the caller keeps across calls: read, and updated with every outcome (failed ones too).
     ``evaluator``: "module:function" run instead of the twin on each resolved scenario (see
     executors.run_tree). ``bar``: a progress bar to advance (default: a new one over these runs).
+    Runs of posterior draws (``Run.draw``) are rows like any other; the table then has the draw
+    column (table.DRAW_COLUMNS).
     """
     from . import executors
     done = {} if done is None else done
     log = sys.stderr if progress is None else progress
+    draws = any(r.draw is not None for r in runs)
     previous: list[dict[str, str]] = []
     if resume and table.is_file():
-        previous, damaged = scan_table(table)
+        previous, damaged = scan_table(table, columns(draws))
         if damaged:                             # keep the original before the table is rewritten
             outdir.copy_aside(table, table.with_name(table.name + ".damaged"))
             print(damage_note(table, damaged), file=log)
@@ -91,10 +99,10 @@ def execute_runs(runs: list[Run], table: Path, workers: int | None = None, sched
     rows: dict[int, dict[str, str]] = {}
     for run in runs:
         if not run.hash:
-            rows[run.index] = {**run.key_cells(), **{c: "" for c in RESULT_COLUMNS},
+            rows[run.index] = {**run.key_cells(draws), **{c: "" for c in RESULT_COLUMNS},
                                "status": "error", "error": run.error}
         elif run.hash in known:
-            rows[run.index] = {**run.key_cells(), **known[run.hash]}
+            rows[run.index] = {**run.key_cells(draws), **known[run.hash]}
         else:
             by_hash.setdefault(run.hash, []).append(run)
     reused = sum(1 for r in runs if r.hash in from_table and r.hash not in done)
@@ -106,7 +114,7 @@ def execute_runs(runs: list[Run], table: Path, workers: int | None = None, sched
               file=log)
     done.update({h: cells for h, cells in from_table.items() if h in wanted})
 
-    writer = TableWriter(table, list(rows.values()))
+    writer = TableWriter(table, list(rows.values()), columns(draws))
     bar = Progress(len(by_hash), progress) if bar is None else bar
     executed = 0
 
@@ -116,7 +124,7 @@ def execute_runs(runs: list[Run], table: Path, workers: int | None = None, sched
         cells = {**result_cells(outcome), "scenario_hash": h}       # failed runs keep their scenario's hash
         done[h] = cells
         for run in by_hash[h]:
-            rows[run.index] = {**run.key_cells(), **cells}
+            rows[run.index] = {**run.key_cells(draws), **cells}
             writer.append(rows[run.index])
         bar.update(failed=cells["status"] == "error")
 

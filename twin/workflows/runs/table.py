@@ -32,6 +32,15 @@ RESULT_COLUMNS = ["status", "message", "error", *METRIC_COLUMNS, "metrics_other"
                   *TIMING_COLUMNS]
 COLUMNS = KEY_COLUMNS + RESULT_COLUMNS
 TABLE = "results.csv"
+#: a batch run at posterior draws (hevtwin study --posterior) has a ``draw`` column after ``point``:
+#: the draw's index, "" on the nominal rows; a batch without draws keeps COLUMNS
+DRAW_KEY = "draw"
+DRAW_COLUMNS = KEY_COLUMNS[:5] + [DRAW_KEY] + KEY_COLUMNS[5:] + RESULT_COLUMNS
+
+
+def columns(draws: bool) -> list[str]:
+    """The table's columns, with or without the draw column."""
+    return DRAW_COLUMNS if draws else COLUMNS
 _NAMED_METRICS = set(METRIC_COLUMNS) | {"status", "message", "scenario_hash", "wall_s", "real_time_factor"}
 
 
@@ -76,13 +85,15 @@ _STATUSES = ("ok", "not_started", "error")
 _HASH_CHARS = set("0123456789abcdef")
 
 
-def _row_problem(fields: list[str]) -> str | None:
+def _row_problem(fields: list[str], cols: list[str] = COLUMNS) -> str | None:
     """Why one parsed line is not a complete row of this table (None: it is)."""
-    if len(fields) != len(COLUMNS):
-        return f"{len(fields)} of {len(COLUMNS)} fields"
-    r = dict(zip(COLUMNS, fields))
+    if len(fields) != len(cols):
+        return f"{len(fields)} of {len(cols)} fields"
+    r = dict(zip(cols, fields))
     if not r["run"].isdigit():
         return f"run {r['run'][:20]!r}"
+    if r.get(DRAW_KEY) and not r[DRAW_KEY].isdigit():
+        return f"draw {r[DRAW_KEY][:20]!r}"
     if r["status"] not in _STATUSES:
         return f"status {r['status'][:20]!r}"
     h = r["scenario_hash"]
@@ -99,21 +110,24 @@ def _row_problem(fields: list[str]) -> str | None:
     return None
 
 
-def scan_table(path: Path) -> tuple[list[dict[str, str]], list[str]]:
+def scan_table(path: Path, cols: list[str] = COLUMNS) -> tuple[list[dict[str, str]], list[str]]:
     """(complete rows, damaged lines) of a results table.
 
     A row is complete when its line ends with a newline, has every column and
     its cells read back (run index, status, hash, numbers, JSON); anything
     else (a run cut off by a crash mid-write, a truncated or garbled file) is
     a damaged line, described as ``"line N: why"``. A header of another
-    version is an error (the rows cannot be reused).
+    version is an error (the rows cannot be reused); a table with or without the draw column
+    reads as its header says (a damaged header: as ``cols``).
     """
     text = path.read_bytes().decode("utf-8", errors="replace")
     lines = text.split("\n")                 # the last item: what follows the last newline
     tail = lines.pop()
-    header = next(csv.reader([lines[0]]), []) if lines else COLUMNS
+    header = next(csv.reader([lines[0]]), []) if lines else cols
     damaged = []
-    if header != COLUMNS:
+    if header in (COLUMNS, DRAW_COLUMNS):
+        cols = header
+    else:
         if header and all(h.isidentifier() and h.islower() for h in header):
             raise HevtwinError(f"{path}: its columns are not this version's; run the study again without --resume")
         damaged.append("line 1: header damaged")          # the rows are still read by position
@@ -125,11 +139,11 @@ def scan_table(path: Path) -> tuple[list[dict[str, str]], list[str]]:
             fields = next(csv.reader([line]))
         except csv.Error:
             fields = []
-        why = _row_problem(fields)
+        why = _row_problem(fields, cols)
         if why:
             damaged.append(f"line {n}: {why}")
         else:
-            rows.append(dict(zip(COLUMNS, fields)))
+            rows.append(dict(zip(cols, fields)))
     if tail:
         damaged.append(f"line {len(lines) + 1}: cut off (no end of line)")
     if not lines and not tail:
@@ -157,16 +171,17 @@ class TableWriter:
     """Appends rows as they come (flushed per row, fsync'd at most every FSYNC_EVERY_S); rewrites
     the file sorted at the end."""
 
-    def __init__(self, path: Path, rows: list[dict[str, str]]):
+    def __init__(self, path: Path, rows: list[dict[str, str]], cols: list[str] = COLUMNS):
         self.path = path
+        self.cols = cols
         self._write_all(rows)
         self._fh = path.open("a", newline="", encoding="utf-8")
-        self._w = csv.DictWriter(self._fh, COLUMNS, lineterminator="\n")
+        self._w = csv.DictWriter(self._fh, cols, lineterminator="\n")
         self._synced = time.monotonic()
 
     def _write_all(self, rows):
         with outdir.replacing(self.path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
-            w = csv.DictWriter(fh, COLUMNS, lineterminator="\n")
+            w = csv.DictWriter(fh, self.cols, lineterminator="\n")
             w.writeheader()
             w.writerows(sorted(rows, key=lambda r: int(r["run"])))
 

@@ -14,10 +14,16 @@ from twin import outdir
 from twin.workflows.runs.doc import Doc, factor_label
 
 from . import comfort_rank
-from .cells import J_LABEL, T_LABEL, _engine_model, _fmt, _fmt_value, _ignored, _is_number, _num, _slug, _value
+from .cells import (J_LABEL, T_LABEL, _engine_model, _fmt, _fmt_value, _ignored, _is_number, _num, _slug, _value,
+                    draw_bands, row_key, section_bands, split_draws)
 from .figures import POINT_KEY, draw_figures, point_conditions, sweep_figure, variant_figure
 
 FIG_DIR = "figures"
+BANDS_TABLE = "bands.csv"
+#: the banded indexes of the report's tables: (metrics key, heading, format, unit)
+BAND_COLUMNS = (("j_max", "j_max", ".1f", "m/s³"), ("t_start", "t_start", ".3f", "s"),
+                ("a_w_rms", "W_d r.m.s.", ".3f", "m/s²"), ("vdv", "VDV", ".3f", "m/s^1.75"),
+                ("mtvv", "MTVV", ".3f", "m/s²"))
 
 
 def _range(vals: list[float], spec: str) -> tuple[str, str]:
@@ -39,6 +45,56 @@ def planned_files(runs) -> tuple[str, ...]:
         f"{FIG_DIR}/{figure_name(study, factor)}" for study, factor in sections)
 
 
+def write_bands_table(out: Path, rows: list[dict]) -> Path:
+    """``bands.csv``: one row per nominal row that has draws: its key columns, the median and
+    5-95 % band of each index over its draws, and the counts (the draws that did not start named
+    by index in ``not_started_draws``)."""
+    import csv
+    import io
+    from twin.bands import BAND_METRICS
+    nominal, draws = split_draws(rows)
+    head = ["run", "study", "factor", "value", "point",
+            *(f"{m}_{q}" for m in BAND_METRICS for q in ("median", "q05", "q95")),
+            "draws", "started", "not_started", "failed", "not_started_draws"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(head)
+    for r in nominal:
+        if row_key(r) not in draws:
+            continue
+        b = draw_bands(draws[row_key(r)])
+        w.writerow([r["run"], r["study"], r["factor"], r["value"], r["point"],
+                    *("" if b[m] is None else repr(b[m][q]) for m in BAND_METRICS for q in ("median", "q05", "q95")),
+                    b["draws"], b["started"], b["not_started"], b["failed"],
+                    " ".join(str(k) for k in b["not_started_draws"])])
+    return outdir.write_text(out / BANDS_TABLE, buf.getvalue())
+
+
+def _draws_cell(b: dict) -> str:
+    """'16' or '16; no start: draws 2, 7; failed: draw 3'."""
+    text = str(b["draws"])
+    for what, ks in (("no start", b["not_started_draws"]), ("failed", b["failed_draws"])):
+        if ks:
+            text += f"; {what}: draw{'s' if len(ks) > 1 else ''} " + ", ".join(map(str, ks))
+    return text
+
+
+def _band_table(doc: Doc, rows: list[dict], draws: dict, first: str, crossed: bool) -> None:
+    """The section's bands: median [5 %, 95 %] of each index over each row's draws."""
+    from twin.bands import band_text
+    table = []
+    for r in rows:
+        if row_key(r) not in draws:
+            continue
+        b = draw_bands(draws[row_key(r)])
+        table.append([_fmt_value(_value(r))] + ([r["point"]] if crossed else [])
+                     + [band_text(b, k, f, "") for k, _, f, _ in BAND_COLUMNS] + [_draws_cell(b)])
+    if table:
+        doc.p("Posterior bands, median [5 %, 95 %] over the draws (t_start over the draws that started):")
+        doc.table([first] + (["point"] if crossed else []) + [f"{h} [{u}]" for _, h, _, u in BAND_COLUMNS] + ["draws"],
+                  table)
+
+
 def _overrides_text(ov: dict) -> str:
     return ", ".join(f"`{k} = {json.dumps(v)}`" for k, v in ov.items()) or "none"
 
@@ -52,6 +108,8 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
     fig_dir.mkdir(parents=True, exist_ok=True)
     v = versions()
     outdir.write_text(out / "versions.json", json.dumps(v, indent=2) + "\n")
+    all_rows = rows
+    rows, draws = split_draws(all_rows)          # the nominal rows; each one's draw rows
 
     doc = Doc()
     doc.h(1, study.title)
@@ -71,6 +129,16 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
           f"after ignition ({cut} Hz zero-phase low-pass, central differences); t_start = tf − t0, "
           "cranking start to ignition. "
           "▽ at the top edge: no start (the engine never reached its ignition speed), not part of the line.")
+    if draws:
+        dstatus = [r["status"] for rs in draws.values() for r in rs]
+        n = max(len(rs) for rs in draws.values())
+        doc.p(f"Posterior: every row also ran at {n} draws of the calibration's posterior (the rows of "
+              f"`results.csv` with a `draw` index; {len(dstatus)} runs: {dstatus.count('ok')} ok, "
+              f"{dstatus.count('not_started')} not started, {dstatus.count('error')} failed). The shaded band "
+              "(error bars on bar charts) is the 5–95 % band of the draws' values, their median and band in "
+              "each table and in `bands.csv`. A draw that did not start is counted and named, never its "
+              "censored t_start: the t_start band is over the draws that started, and a grey ▽ at the top "
+              "edge marks a value where some draws did not start (how many beside it).")
 
     figures: list[tuple] = []                          # (figure function, its arguments), drawn at the end
     sections = []                                       # (spec, factor, rows)
@@ -107,17 +175,17 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
                 continue
             name = figure_name(spec.name, factor)
             if factor == "variant":
-                _variant_section(doc, spec, frows, fig_dir / name, figures)
+                _variant_section(doc, spec, frows, fig_dir / name, figures, draws)
             else:
-                _sweep_section(doc, spec, factor, frows, fig_dir / name, figures)
+                _sweep_section(doc, spec, factor, frows, fig_dir / name, figures, draws)
             doc.img(f"{FIG_DIR}/{name}", f"{spec.title}: {factor}")
 
-    failed = [r for r in rows if r["status"] == "error"]
+    failed = [r for r in all_rows if r["status"] == "error"]
     if failed:
         doc.h(2, "Failed runs")
-        doc.table(["run", "study", "factor", "value", "point", "error"],
-                  [[r["run"], r["study"], f"`{r['factor']}`", _fmt_value(_value(r)), r["point"], r["error"]]
-                   for r in failed])
+        doc.table(["run", "study", "factor", "value", "point"] + (["draw"] if draws else []) + ["error"],
+                  [[r["run"], r["study"], f"`{r['factor']}`", _fmt_value(_value(r)), r["point"]]
+                   + ([r["draw"]] if draws else []) + [r["error"]] for r in failed])
     draw_figures(figures, workers)
     md = out / "report.md"
     outdir.write_text(md, doc.markdown())
@@ -153,7 +221,8 @@ def _comfort_section(doc: Doc, sections: list) -> None:
                "by VDV", ""], rows)
 
 
-def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path, figures: list) -> None:
+def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path, figures: list,
+                   draws: dict | None = None) -> None:
     ref = spec.reference(factor)
     doc.h(3, factor_label(factor))
     if factor in _ignored(rows):
@@ -161,7 +230,8 @@ def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path, fig
               "the indexes cannot change along this factor.")
     points = [v for v in spec.sweep.get(POINT_KEY, [])] + list(spec.points or [])
     figures.append((sweep_figure, (f"{spec.title}: {factor}", factor, rows, ref, fig,
-                                   point_conditions(spec.base, points))))
+                                   point_conditions(spec.base, points))
+                    + ((section_bands(draws, rows),) if draws else ())))
     crossed = any(r["point"] for r in rows)
     table = []
     for r in rows:
@@ -171,9 +241,11 @@ def _sweep_section(doc: Doc, spec, factor: str, rows: list[dict], fig: Path, fig
                      + [_fmt(_num(r["j_max"]), ".1f"), _fmt(_num(r["t_start"]), ".3f"),
                         r["status"] + (f" ({r['error']})" if r["error"] else "")])
     doc.table([factor] + (["point"] if crossed else []) + [J_LABEL, T_LABEL, "status"], table)
+    if draws:
+        _band_table(doc, rows, draws, factor, crossed)
 
 
-def _variant_section(doc: Doc, spec, rows: list[dict], fig: Path, figures: list) -> None:
+def _variant_section(doc: Doc, spec, rows: list[dict], fig: Path, figures: list, draws: dict | None = None) -> None:
     doc.h(3, "Variants")
     doc.table(["variant", "overrides (on top of the base)"],
               [[name, _overrides_text(ov)] for name, ov in spec.variants])
@@ -181,7 +253,8 @@ def _variant_section(doc: Doc, spec, rows: list[dict], fig: Path, figures: list)
     if ignored:
         doc.p(f"Note: engine model `{_engine_model(rows)}` does not use "
               + ", ".join(f"`{k}`" for k in sorted(ignored)) + ".")
-    figures.append((variant_figure, (spec.title, rows, fig, point_conditions(spec.base, spec.points or []))))
+    figures.append((variant_figure, (spec.title, rows, fig, point_conditions(spec.base, spec.points or []))
+                    + ((section_bands(draws, rows),) if draws else ())))
     names = [n for n, _ in spec.variants]
     if spec.points:
         for col, label, f in (("j_max", J_LABEL, ".1f"), ("t_start", T_LABEL, ".3f")):
@@ -194,3 +267,5 @@ def _variant_section(doc: Doc, spec, rows: list[dict], fig: Path, figures: list)
         doc.table(["variant", J_LABEL, T_LABEL, "status"],
                   [[_fmt_value(_value(r)), _fmt(_num(r["j_max"]), ".1f"), _fmt(_num(r["t_start"]), ".3f"),
                     r["status"] + (f" ({r['error']})" if r["error"] else "")] for r in rows])
+    if draws:
+        _band_table(doc, rows, draws, "variant", bool(spec.points))

@@ -210,16 +210,31 @@ def _load(path: Path, tree: dict, outer: dict[str, Any], stack: tuple) -> list[S
     return [spec]
 
 
-def expand(study: Study) -> list[Run]:
-    """Every run of the study, in a fixed order (study, factor, value, point)."""
+def expand(study: Study, draws: list[dict[str, float]] | None = None) -> list[Run]:
+    """Every run of the study, in a fixed order (study, factor, value, point); with ``draws``
+    (posterior draws, twin.calibrated.posterior_draws) the same runs again at each draw, after all
+    the nominal ones, with the draw's index in ``Run.draw``. A draw's values go on top of the base
+    file and under everything else: the study's [fixed], --set, the swept value and the point win
+    (a user's --set of a calibrated key beats the draw)."""
     runs: list[Run] = []
-    for spec in study.specs:
-        items = ([(key, v, {key: v}) for key, values in spec.sweep.items() for v in values]
-                 + [("variant", name, ov) for name, ov in spec.variants])
-        for factor, value, ov in items:
-            for point in spec.points or [None]:
-                varied = {**ov, **({POINT_KEY: point} if point else {})}
-                runs.append(make_run(len(runs), spec.name, factor, value, point, spec.base, varied, spec.fixed))
+    files: dict[Path, Scenario] = {}
+    for draw, values in [(None, None), *enumerate(draws or [])]:
+        for spec in study.specs:
+            base, fixed = spec.base, spec.fixed
+            if values is not None:
+                fixed = {**values, **spec.fixed}
+                if spec.base_path not in files:
+                    files[spec.base_path] = Scenario.from_file(spec.base_path)
+                try:
+                    base = files[spec.base_path].with_overrides(fixed)
+                except ScenarioError as exc:
+                    _fail(spec.path, f"posterior draw {draw}: {exc}")
+            items = ([(key, v, {key: v}) for key, values_ in spec.sweep.items() for v in values_]
+                     + [("variant", name, ov) for name, ov in spec.variants])
+            for factor, value, ov in items:
+                for point in spec.points or [None]:
+                    varied = {**ov, **({POINT_KEY: point} if point else {})}
+                    runs.append(make_run(len(runs), spec.name, factor, value, point, base, varied, fixed, draw))
     return runs
 
 
@@ -236,12 +251,17 @@ class StudySummary:
     wall_s: float
     table: Path
     report: Path | None
+    draws: int = 0            # posterior draws per row (--posterior)
+    bands: Path | None = None
+    validity: Path | None = None
 
     def text(self) -> str:
-        return (f"{self.runs} runs: {self.ok} ok, {self.not_started} not started, {self.errors} failed; "
+        per = f" (each row also at {self.draws} posterior draws)" if self.draws else ""
+        return (f"{self.runs} runs{per}: {self.ok} ok, {self.not_started} not started, {self.errors} failed; "
                 f"{self.executed} simulated, {self.reused} reused from the previous table; "
                 f"{self.wall_s:.1f} s wall\n"
-                f"table   {self.table}\nreport  {self.report}")
+                f"table   {self.table}\n" + (f"bands   {self.bands}\n" if self.bands else "")
+                + f"report  {self.report}" + (f"\nvalidity {self.validity}" if self.validity else ""))
 
 
 def default_out(study_path: str | Path, overrides: dict | None = None) -> Path:
@@ -252,34 +272,62 @@ def default_out(study_path: str | Path, overrides: dict | None = None) -> Path:
 
 def run_study(path: str | Path, out: str | Path | None = None, workers: int | None = None,
               scheduler: str | None = None, resume: bool = False, overrides: dict[str, Any] | None = None,
-              report: bool = True, progress: TextIO | None = None, force: bool = False) -> StudySummary:
+              report: bool = True, progress: TextIO | None = None, force: bool = False,
+              posterior: int | None = None, posterior_file: str | Path | None = None,
+              validity: bool = False, targets: dict | None = None) -> StudySummary:
     """Validate, expand and execute a study; write the table (as runs finish) and the report.
 
     The output folder is claimed first (twin/outdir.py: a folder holding files hevtwin did not
-    write is refused unless ``force``) and locked for the duration (``.study.lock``, lock.py)."""
+    write is refused unless ``force``) and locked for the duration (``.study.lock``, lock.py).
+    ``posterior``: also run every row at that many posterior draws (``posterior_file``, default
+    scenarios/data/posterior.csv) and write their bands (bands.csv, the report, the figures).
+    ``validity``: the validity map (validity.py) against ``targets`` (default: the calibration's)."""
     t_start = time.perf_counter()
     if workers is not None and workers < 1:
         raise HevtwinError(f"--workers must be at least 1, got {workers}")
+    if posterior is None and (posterior_file is not None or validity):
+        raise HevtwinError(("--posterior-file" if posterior_file is not None else "--validity") + " needs --posterior N")
+    draws, sigmas = None, None
+    if posterior is not None:                     # checked before any work, like the folder
+        from twin.calibrated import POSTERIOR_FILE, posterior_draws
+        pfile = Path(posterior_file) if posterior_file is not None else POSTERIOR_FILE
+        draws = posterior_draws(posterior, pfile)
     study = load_study(path, overrides)
-    runs = expand(study)
-    from .report import planned_files
-    out = claim_out(out if out is not None else default_out(path, overrides), force,
-                    BATCH_FILES + (planned_files(runs) if report else ()))
+    if validity:
+        from . import validity as vmap
+        targets = vmap.calibration_targets() if targets is None else targets
+        added = vmap.add_released_values(study, targets)
+        sigmas = vmap.draw_sigmas(draws, pfile)
+    runs = expand(study, draws)
+    from .report import BANDS_TABLE, planned_files
+    names = BATCH_FILES + (planned_files(runs) if report else ()) + ((BANDS_TABLE,) if draws else ())
+    if validity:
+        names += vmap.planned_files(study)
+    out = claim_out(out if out is not None else default_out(path, overrides), force, names)
     with folder_locked(out, progress):        # a second study on this folder stops here, one line
         table = out / TABLE
         final, executed, reused = execute_runs(runs, table, workers=workers, scheduler=scheduler, resume=resume,
                                                progress=progress)
-        return _summarise(study, out, table, final, executed, reused, report, t_start,
-                          workers=1 if scheduler else (workers or default_workers()))
+        summary = _summarise(study, out, table, final, executed, reused, report, t_start,
+                             workers=1 if scheduler else (workers or default_workers()), draws=len(draws or ()))
+        if validity:
+            summary.validity = vmap.write_validity(out, study, final, targets, sigmas, added,
+                                                   workers=1 if scheduler else (workers or default_workers()))
+            summary.wall_s = time.perf_counter() - t_start
+        return summary
 
 
 def _summarise(study: Study, out: Path, table: Path, final: list[dict[str, str]], executed: int, reused: int,
-               report: bool, t_start: float, workers: int = 1) -> StudySummary:
-    report_path = None
+               report: bool, t_start: float, workers: int = 1, draws: int = 0) -> StudySummary:
+    report_path = bands_path = None
+    if draws:
+        from .report import write_bands_table
+        bands_path = write_bands_table(out, final)
     if report:
         from .report import write_report
         report_path = write_report(out, study, final, workers=workers)
     status = [r["status"] for r in final]
     return StudySummary(out=out, runs=len(final), executed=executed, reused=reused, ok=status.count("ok"),
                         not_started=status.count("not_started"), errors=status.count("error"),
-                        wall_s=time.perf_counter() - t_start, table=table, report=report_path)
+                        wall_s=time.perf_counter() - t_start, table=table, report=report_path, draws=draws,
+                        bands=bands_path)
