@@ -242,6 +242,74 @@ def test_study_figures_are_legible_and_show_no_start_apart(folder):
     assert len(set(one.values()) | set(two.values())) == 4                # four variants, four colours
 
 
+def _band(j, t, not_started=0, n=16, w=0.1) -> dict:
+    """A row's draw bands as cells.draw_bands gives them (±w around j and t)."""
+    b = {"draws": n, "started": n - not_started, "not_started": not_started, "failed": 0,
+         "not_started_draws": list(range(not_started)), "failed_draws": []}
+    b["j_max"] = {"median": j, "q05": j * (1 - w), "q95": j * (1 + w), "n": n}
+    b["t_start"] = None if t is None or not_started == n else {"median": t, "q05": t * (1 - w), "q95": t * (1 + 1.5 * w),
+                                                               "n": n - not_started}
+    return b
+
+
+def test_banded_study_figures_are_legible_and_name_the_draws_that_did_not_start(folder):
+    """hevtwin study --posterior: the draws' band shaded behind each line, error bars on bars, the
+    validity map's predictive band and released numbers; a value where draws did not start named."""
+    from twin.workflows.study.figures import (BAND, DRAWS_NO_START, NO_START, PREDICTIVE, RELEASED, draw_figures,
+                                              sweep_figure, variant_figure)
+    ratio = [_row(0.5, j=207.0, status="not_started"), _row(0.7, j=164.0, t=1.05), _row(0.85, j=112.0, t=0.75),
+             _row(1.0, j=108.0, t=0.618), _row(1.2, j=89.0, t=0.51), _row(1.4, j=69.0, t=0.46)]
+    key = lambda r: (r["value"], r["point"])                                       # noqa: E731
+    bands = {key(r): _band(float(r["j_max"]), float(r["t_start"] or 1.3), 16 if i == 0 else 3 if i == 1 else 0)
+             for i, r in enumerate(ratio)}
+    pred = {k: {"j_max": _band(b["j_max"]["median"], None, w=0.25)["j_max"],
+                "t_start": b["t_start"] and _band(0, b["t_start"]["median"], w=0.25)["t_start"]} for k, b in bands.items()}
+    released = {(json.dumps(0.7), ""): {"j_max": 190.0, "t_start": 1.0}, (json.dumps(1.0), ""): {"j_max": 109.4}}
+    onoff = [_row(False, j=108.0, t=0.618), _row(True, j=63.8, t=0.644)]
+    onoff_b = {key(r): _band(float(r["j_max"]), float(r["t_start"]), 2 * i) for i, r in enumerate(onoff)}
+    rate = [_row(500, j=115.0, t=0.67), _row(2000, j=108.0, t=0.62), _row(10000, j=108.0, t=0.618),
+            _row("none", j=108.0, t=0.618)]
+    rate_b = {key(r): _band(float(r["j_max"]), float(r["t_start"])) for r in rate}
+    conds = {p: (19.0 + 7 * i, 400.0 / (i + 1)) for i, p in enumerate("ABCDEFGHI")}
+    points = [_row(p, j=100.0 + (200 if p == "A" else 0), t=0.6) for p in "ABCDEFGHI"]
+    points_b = {key(r): _band(float(r["j_max"]), 0.6, 1 if r["value"] == '"D"' else 0) for r in points}
+    variants = [_row(v, p, j=j, t=0.6, status="not_started" if (v, p) == ("synthesis", "A") else "ok")
+                for p in "ABC" for v, j in (("BC", 296.0), ("compensation", 60.0), ("synthesis", 37.0))]
+    variants_b = {key(r): _band(float(r["j_max"]), 0.6, 1 if r["point"] == "B" else 0) for r in variants}
+    jobs = [(sweep_figure, ("MG1: motors.mg1_torque_ratio", "motors.mg1_torque_ratio", ratio, 1.0, folder / "b1.png",
+                            None, bands)),
+            (sweep_figure, ("Validity: MG1", "motors.mg1_torque_ratio", ratio, 1.0, folder / "b2.png", None, bands,
+                            pred, released)),
+            (sweep_figure, ("Compensation", "control.compensation", onoff, False, folder / "b3.png", None, onoff_b,
+                            onoff_b, {key(onoff[1]): {"j_max": 61.05, "t_start": 0.636}})),
+            (sweep_figure, ("Rate limit", "control.torque_rate_limit_Nm_s", rate, "none", folder / "b4.png", None,
+                            rate_b)),
+            (sweep_figure, ("Points", "operating_point.name", points, "C", folder / "b5.png", conds, points_b)),
+            (variant_figure, ("Variants", variants, folder / "b6.png", conds, variants_b))]
+    with figure_check.checked() as found:
+        draw_figures(jobs, workers=1)
+    figs = _saved(found)
+    for fig in figs:
+        for a in fig.axes:
+            labels = a.get_legend_handles_labels()[1]
+            assert BAND in labels
+            top = max([ln.get_ydata().max() for ln in a.lines if ln.get_marker() in ("o", "D")]
+                      + [c.get_paths()[0].vertices[:, 1].max() for c in a.collections if c.get_paths()])
+            assert top < 0.92 * a.get_ylim()[1]                       # the band and its markers below the top edge
+    one = figs[0]
+    for a in one.axes:
+        fill = next(c for c in a.collections if c.get_label() == BAND)
+        assert fill.get_paths()[0].vertices[:, 1].max() == pytest.approx(max(
+            b[a.get_ylabel().split()[0]]["q95"] for b in bands.values() if b[a.get_ylabel().split()[0]]))
+        edge = {ln.get_gid() for ln in a.lines if ln.get_marker() == "v"}
+        assert edge == {f"{NO_START} (16/16 draws)", "3/16 draws no start"}
+        assert {NO_START, DRAWS_NO_START} <= set(a.get_legend_handles_labels()[1])
+    assert "3/16 draws no start" in _texts(one)
+    assert {PREDICTIVE, RELEASED} <= set(figs[1].axes[0].get_legend_handles_labels()[1])
+    assert {PREDICTIVE, RELEASED} <= set(figs[2].axes[0].get_legend_handles_labels()[1])
+    assert any(type(c).__name__ == "ErrorbarContainer" for c in figs[5].axes[0].containers)   # bars: error bars
+
+
 def test_variant_colours_are_fixed_by_name():
     a = variant_colours(["BC", "x", "synthesis", "y"])
     b = variant_colours(["synthesis", "y", "BC", "x", "z"])

@@ -102,7 +102,7 @@ def _edge_marks(a, x, row: dict, b: dict | None) -> None:
     k = (b or {}).get("not_started", 0)
     count = f"{k}/{b['draws']} draws" if k else ""
     if row["status"] == "not_started":
-        _no_start(a, x, _once(a, NO_START) is not None, NO_START + (f", {count}" if k else ""))
+        _no_start(a, x, _once(a, NO_START) is not None, NO_START + (f" ({count})" if k else ""))
     elif k:
         _no_start(a, x, _once(a, DRAWS_NO_START) is not None, f"{count} no start", draws=True)
 
