@@ -271,3 +271,22 @@ def test_validity_map_says_which_released_numbers_fall_inside_which_band(tiny, t
     assert vfig and all(p == [] for _, p, _ in vfig)
     labels = set(vfig[0][2].axes[0].get_legend_handles_labels()[1])
     assert {BAND, PREDICTIVE, RELEASED} <= labels
+
+
+@pytest.mark.parametrize("name", ["bands.csv", "validity.md", "figures/validity__tiny__battery_charge_limit_kW.png"])
+def test_every_file_of_the_posterior_and_the_map_is_claimed_before_any_run(tmp_path, capsys, monkeypatch, name):
+    from twin.outdir import claim
+
+    def refuse(*a, **k):
+        raise AssertionError("a run started before the output folder was checked")
+    monkeypatch.setattr(executors, "execute", refuse)
+    post = _posterior(tmp_path / "p.csv")
+    out = claim(tmp_path / "out")
+    (out / name).parent.mkdir(parents=True, exist_ok=True)
+    (out / name).write_text("mine")
+    argv = ["study", str(_write(tmp_path, TINY)), "--out", str(out), "--posterior", "2", "--posterior-file", str(post),
+            "--validity"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and name in err[0]
+    assert (out / name).read_text() == "mine" and not (out / "results.csv").exists()
