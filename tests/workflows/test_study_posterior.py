@@ -290,3 +290,17 @@ def test_every_file_of_the_posterior_and_the_map_is_claimed_before_any_run(tmp_p
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and name in err[0]
     assert (out / name).read_text() == "mine" and not (out / "results.csv").exists()
+
+
+def test_a_draw_the_scenario_rejects_is_one_line_exit_2_before_any_run(tmp_path, capsys):
+    post = _posterior(tmp_path / "p.csv")
+    lines = post.read_text().splitlines()
+    head = lines[1].split(",")
+    row = lines[2].split(",")
+    row[head.index("metrics.jerk_filter_Hz")] = "-5.0"
+    post.write_text("\n".join([*lines[:2], ",".join(row), *lines[3:]]) + "\n")
+    out = tmp_path / "out"
+    assert main(["study", str(_write(tmp_path, TINY)), "--out", str(out), "--posterior", "6",
+                 "--posterior-file", str(post)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "posterior draw 0: metrics.jerk_filter_Hz = -5" in err[0] and not out.exists()
