@@ -20,7 +20,7 @@ from twin.workflows.cli import main
 from twin.workflows.runs import executors
 from twin.workflows.runs.table import COLUMNS, DRAW_COLUMNS, TIMING_COLUMNS, read_table
 from twin.workflows.study import validity
-from twin.workflows.study.figures import BAND, DRAWS_NO_START, PREDICTIVE, RELEASED
+from twin.workflows.study.figures import BAND, PREDICTIVE, RELEASED
 from twin.workflows.study.report import write_report
 from twin.workflows.study.study import expand, load_study, run_study
 

@@ -116,13 +116,14 @@ def write_report(out: Path, study, rows: list[dict], workers: int = 1) -> Path:
     if study.description:
         doc.p(study.description)
     status = [r["status"] for r in rows]
-    walls = {r["scenario_hash"] or f"row{r['run']}": _num(r["wall_s"]) for r in rows}   # duplicates ran once
+    walls = {r["scenario_hash"] or f"row{r['run']}": _num(r["wall_s"]) for r in all_rows}   # duplicates ran once
     wall = sum(w for w in walls.values() if w is not None)
     doc.p(f"{len(rows)} runs: {status.count('ok')} ok, {status.count('not_started')} not started, "
           f"{status.count('error')} failed. Engine model: `{_engine_model(rows)}`. "
           f"Table: `results.csv` (one row per run). hevtwin {v.get('hevtwin')}"
           + (f", commit `{v['git_commit'][:10]}`{' (dirty)' if v.get('git_dirty') else ''}"
-             if v.get("git_commit") else "") + f"; wall time of the simulations, summed: {wall:.1f} s.")
+             if v.get("git_commit") else "") + f"; wall time of the simulations, summed: {wall:.1f} s"
+          + (" (the draws' included)." if draws else "."))
     cutoffs = sorted({c for c in (_num(r.get("jerk_filter_Hz", "")) for r in rows) if c is not None})
     cut = " / ".join(f"{c:.3g}" for c in cutoffs) or "?"
     doc.p("j_max is the largest |jerk| of the vehicle from the B1 release to the end of the jerk window "
