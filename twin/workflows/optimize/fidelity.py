@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.settings < 4:
         ap.error("--settings must be at least 4")
-    spec = load_spec(a.spec)
+    spec = load_spec(a.spec, with_robustness=False)     # (its report-only table is not run here)
     points = [p.strip() for p in a.points.split(",") if p.strip()]
     got = compare(spec, sample_settings(spec, a.settings), points, a.workers)
     s = summary(got)

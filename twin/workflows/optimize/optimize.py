@@ -26,8 +26,10 @@ A spec file (TOML)::
     draws = 3                                  # Latin-hypercube draws, the same for every trial
     seed = 1
     statistic = "worst"                        # over the draws: "worst" or "p90" (the 90th percentile)
+    posterior = 3                              # optional: draw k also a posterior draw of the twin (robustness.py)
     [robustness]                               # optional, report only: the optimum and [compare] re-run
     draws = 16                                 # over what the ECU cannot know (robustness.py)
+    posterior = 16                             # optional: each draw also a plausible twin
     "battery.temperature_C" = [-10, 55]
     [compare]                                  # settings marked on the Pareto plot and in the per-point table
     BC = {}
@@ -40,7 +42,8 @@ executor (study.execute_runs: pool or Dask, streamed results.csv, failed runs re
 the trial's values are the worst objective (j_max unless ``objective`` names another index)
 and the worst t_start over those runs. A not-started
 run counts with t_start = end_time_s − t0 (censored: it breaks any bound below the end
-time). A trial with a failed run is a failed trial (Optuna state FAIL, its error in the
+time; the trial records its points in "no_start", and the reports show "no start"). A trial
+with a failed run is a failed trial (Optuna state FAIL, its error in the
 trial table): the search goes on without it.
 
 Optuna keeps the search in an SQLite file (``DIR/optuna.db``, or ``--storage URL``):
@@ -105,14 +108,26 @@ class OptimizeSpec:
     per_point_trials: int = 48
     robustness: Any = None                  # robustness.RobustnessSpec: the report's re-evaluation, or None
     statistic: str = "worst"                # over the [uncertain] draws: "worst" or "p90"
+    twin_draws: list[dict[str, Any]] = field(default_factory=list)   # [robust] posterior: draw k's twin
+    posterior_file: Path | None = None
+
+    @property
+    def robust(self) -> bool:
+        """Whether every trial runs over draws (of the [uncertain] factors, the posterior or both)."""
+        return bool(self.uncertain or self.twin_draws)
 
     def draw_values(self) -> list[dict[str, Any]]:
-        """The uncertain factors' draws (Latin hypercube, fixed seed): offsets, scales or values; [{}] if none."""
+        """The uncertain factors' draws (Latin hypercube, fixed seed): offsets, scales or values; one
+        {} per posterior draw without factors; [{}] without either."""
         if not self.uncertain:
-            return [{}]
+            return [{} for _ in self.twin_draws] or [{}]
         from scipy.stats import qmc
         u = qmc.LatinHypercube(d=len(self.uncertain), seed=self.robust_seed).random(self.draws)
         return [{f.key: f.value(x) for f, x in zip(self.uncertain, row)} for row in u]
+
+    def twins(self) -> list[dict[str, Any]]:
+        """Per draw the twin's calibrated parameters (posterior draw k, paired with draw k), or {}."""
+        return self.twin_draws or [{} for _ in self.draw_values()]
 
     @property
     def runs_per_trial(self) -> int:
@@ -120,8 +135,9 @@ class OptimizeSpec:
 
 
 def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials: int | None = None,
-              batch: int | None = None) -> OptimizeSpec:
-    """Read and check an optimize spec (one-line ScenarioError naming the field); nothing runs."""
+              batch: int | None = None, with_robustness: bool = True) -> OptimizeSpec:
+    """Read and check an optimize spec (one-line ScenarioError naming the field); nothing runs.
+    ``with_robustness=False``: the report-only [robustness] table is left out (the samplers' searches)."""
     path, tree = read_spec(path, SPEC_KEYS, "optimize spec")
     base, fixed = base_scenario(path, tree, overrides)
     points = string_list(path, tree, "points", ALL_POINTS)
@@ -154,11 +170,13 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
             fail(path, f"uncertain.{f.key}: an offset needs the key among the variables or in the base")
         if not (f.offset or f.scale) and f.key in var_keys:
             fail(path, f"uncertain.{f.key}: a decision variable can only be scattered by an offset or a scale")
-    rb = section(path, tree, "robust", ("draws", "seed", "statistic"))
+    rb = section(path, tree, "robust", ("draws", "seed", "statistic", *robustness.POSTERIOR_KEYS))
     statistic = rb.get("statistic", "worst")
     if statistic not in STATISTICS:
         fail(path, f"robust.statistic: expected one of {', '.join(STATISTICS)}, got {statistic!r}")
-    draws = positive_int(path, rb, "robust", "draws", 3 if uncertain else 1)
+    twins, post_file = robustness.parse_posterior(path, rb, "robust", base, fixed,
+                                                  var_keys | {f.key for f in uncertain})
+    draws = robustness.paired_draws(path, rb, "robust", twins, 3 if uncertain else 1)
     robust_seed = positive_int(path, rb, "robust", "seed", 1, 0)
     cmp = tree.get("compare", {})
     if not isinstance(cmp, dict) or not all(isinstance(v, dict) for v in cmp.values()):
@@ -177,7 +195,8 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, trials:
                         positive_int(path, tree, "top level", "seed", 1, 0), variables, uncertain, draws,
                         robust_seed, {k: dict(v) for k, v in cmp.items()}, objective,
                         positive_int(path, tree, "top level", "per_point_trials", 48),
-                        robustness.parse(path, tree, base.values), statistic)
+                        robustness.parse(path, tree, base, fixed, var_keys) if with_robustness else None, statistic,
+                        twins, post_file)
 
 
 # --- evaluating settings ------------------------------------------------------------------
@@ -214,6 +233,17 @@ class Evaluation:
         pp = self.per_point(end_time_s)
         return max(pp, key=lambda p: pp[p][0])
 
+    def no_start(self) -> dict[str, int]:
+        """Point -> how many of its runs (draws) did not start, for the points where one did not."""
+        out: dict[str, int] = {}
+        for run, row in zip(self.runs, self.rows):
+            if row["status"] == "not_started":
+                out[run.point] = out.get(run.point, 0) + 1
+        return out
+
+    def draws_per_point(self) -> int:
+        return max(1, len(self.runs) // max(1, len({r.point for r in self.runs})))
+
 
 def run_values(row: dict[str, str], end_time_s: float, objective: str = "j_max") -> tuple[float, float]:
     """(objective, t_start) of a results row; t_start censored at end_time_s − t0 when not started."""
@@ -228,8 +258,8 @@ def settings_runs(spec: OptimizeSpec, label: str, value: Any, settings: dict[str
     nominal = {f.key: settings[f.key] if f.key in settings else spec.base.nominal(f.key)
                for f in spec.uncertain if f.offset or f.scale}
     for point in spec.points:
-        for draw in draws:
-            varied = dict(settings)
+        for draw, twin in zip(draws, spec.twins()):
+            varied = {**twin, **settings}          # a twin's parameters are never settings (load_spec)
             for f in spec.uncertain:
                 varied[f.key] = f.applied(draw[f.key], nominal.get(f.key))
             varied[POINT_KEY] = point
@@ -262,6 +292,10 @@ class Evaluator:
                                          progress=self.progress, evaluator=self.evaluator, done=self.done,
                                          bar=self.bar)
         self.executed += executed
+        # the bar counts these runs: the executor advanced it per scenario simulated; a run whose
+        # scenario had already run (a seed, the optimum, a repeated setting) counts here
+        for _ in range(sum(len(e.runs) for e in evals) - executed):
+            self.bar.update()
         for e in evals:
             e.rows = [rows[r.index] for r in e.runs]
         return evals
@@ -281,12 +315,33 @@ class OptimizeSummary:
     report: Path
     objective: str = "j_max"
     per_point_report: Path | None = None
+    robustness_executed: int = 0           # the [robustness] table's runs
+    per_point_executed: int = 0            # --per-point: the points' searches, the map's validation
+    unreached: list[str] = field(default_factory=list)     # seeded settings the budget did not reach
+    spreads: dict | None = None            # robustness.SettingSpread per setting, or None
+    no_start: list[str] = field(default_factory=list)      # points where the optimum did not start
+
+    @property
+    def runs(self) -> int:
+        """Every run this command simulated."""
+        return self.executed + self.robustness_executed + self.per_point_executed
 
     def text(self) -> str:
-        best = ("no feasible trial" if self.best is None else
-                f"optimum: worst {self.objective} {self.best_values[0]:.4g}, worst t_start {self.best_values[1]:.3f} s")
-        return (f"{self.trials} trials ({self.new_trials} now), {self.executed} runs simulated, "
-                f"{self.wall_s:.1f} s wall; {best}\nfolder  {self.out}\nreport  {self.report}"
+        if self.best is None:
+            best = "no feasible trial"
+        else:
+            t = f"no start at {', '.join(self.no_start)}" if self.no_start else f"{self.best_values[1]:.3f} s"
+            best = f"optimum: worst {self.objective} {self.best_values[0]:.4g}, worst t_start {t}"
+        parts = [f"{self.executed} search and comparison"]
+        if self.robustness_executed:
+            parts.append(f"{self.robustness_executed} robustness")
+        if self.per_point_executed:
+            parts.append(f"{self.per_point_executed} per point")
+        seeds = (f"; seeded {', '.join(self.unreached)} not reached: --trials {self.trials} is fewer than the seeds"
+                 if self.unreached else "")
+        return (f"{self.trials} trials ({self.new_trials} now{seeds}), {self.runs} runs simulated"
+                + (f" ({', '.join(parts)})" if len(parts) > 1 else "")
+                + f", {self.wall_s:.1f} s wall; {best}\nfolder  {self.out}\nreport  {self.report}"
                 + (f"\nmap     {self.per_point_report}" if self.per_point_report else ""))
 
 
@@ -313,6 +368,9 @@ def planned_files(spec: OptimizeSpec, per_point: bool) -> tuple[tuple[str, ...],
     if per_point:
         names += [*per_point_names, f"{per_point_folder}/{TABLE}"]
         subfolders.append(per_point_folder)
+        if spec.robustness is not None:       # the map over the robustness draws
+            names.append(f"{per_point_folder}/{robustness.FOLDER}/{TABLE}")
+            subfolders.append(f"{per_point_folder}/{robustness.FOLDER}")
         for p in spec.points:
             names += [f"{per_point_folder}/{p}/{f}" for f in search_files()]
             subfolders.append(f"{per_point_folder}/{p}")
@@ -358,10 +416,12 @@ def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, sto
         if n:
             print(f"resume: {n} interrupted trials proposed again", file=progress or sys.stderr)
     todo = max(spec.trials - _finished(study), 0)
-    bar = Progress(todo * spec.runs_per_trial + len(spec.compare) * spec.runs_per_trial, progress)
+    kept = completed(study) if resume else []
+    where = f" at {spec.points[0]}" if len(spec.points) == 1 else ""      # a --per-point search
+    bar = Progress((len(kept) + todo) * spec.runs_per_trial, progress, label=f"trials' runs{where}")
     ev = Evaluator(spec, out, workers, scheduler, resume, evaluator, progress, bar)
-    if resume:                 # the finished trials' rows stay in the table the evaluator rewrites
-        ev.evaluate([("trial", t.number, dict(t.params)) for t in completed(study)])
+    if kept:                   # the finished trials' rows stay in the table the evaluator rewrites
+        ev.evaluate([("trial", t.number, dict(t.params)) for t in kept])
     new = 0
     while (left := spec.trials - _finished(study)) > 0:
         batch_trials = [study.ask({f.key: _distribution(f) for f in spec.variables})
@@ -375,15 +435,21 @@ def _search(spec: OptimizeSpec, out: Path, workers, scheduler, resume: bool, sto
     items = [(name, name, settings) for name, settings in spec.compare.items()]
     if best is not None:
         items.append((OPTIMUM, OPTIMUM, dict(best.params)))
+    ev.bar = Progress(len(items) * spec.runs_per_trial, progress, label=f"compared settings' runs{where}")
     refs = dict(zip([i[0] for i in items], ev.evaluate(items)))
     end = float(spec.base["simulation.end_time_s"])
-    spreads = None
+    spreads, rob_runs = None, 0
     if spec.robustness is not None:
         rs = spec.robustness
-        rbar = Progress(len(items) * len(spec.points) * rs.draws, progress)
-        spreads = robustness.evaluate(spec, rs, out, items, Evaluator, workers=workers, scheduler=scheduler,
-                                      resume=resume, evaluator=evaluator, progress=progress, bar=rbar)
+        rbar = Progress(len(items) * len(spec.points) * rs.draws, progress, label="robustness runs")
+        spreads, rob_runs = robustness.evaluate(spec, rs, out, items, Evaluator, workers=workers,
+                                                scheduler=scheduler, resume=resume, evaluator=evaluator,
+                                                progress=progress, bar=rbar)
     report = write_outputs(out, spec, study, best, refs, spreads)
-    return OptimizeSummary(out, len(study.trials), new, ev.executed, None if best is None else dict(best.params),
+    seeded = study.user_attrs.get("seeded", [])
+    waiting = {t.number for t in study.trials if t.state.name == "WAITING"}
+    return OptimizeSummary(out, _finished(study), new, ev.executed, None if best is None else dict(best.params),
                            None if best is None else refs[OPTIMUM].worst(end), time.perf_counter() - t_wall,
-                           report, spec.objective)
+                           report, spec.objective, robustness_executed=rob_runs,
+                           unreached=[n for i, n in enumerate(seeded) if i in waiting], spreads=spreads,
+                           no_start=sorted(refs[OPTIMUM].no_start()) if best is not None else [])

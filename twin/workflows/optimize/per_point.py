@@ -11,11 +11,15 @@ values and the spec's [compare] settings, so it starts where the single setting 
 row of ``DIR/ecu_map.toml`` (twin/ecu_map.py); a point whose search finds nothing within the bound
 keeps the single setting. The map is then validated the way a user would use it: A–I are run
 again with ``control.map`` pointing at the file, beside BC, the spec's [compare] settings and the
-single setting, into ``DIR/per_point.md`` (and ``per_point.csv``).
+single setting, into ``DIR/per_point.md`` (and ``per_point.csv``). With a [robustness] table the
+map is also run over its draws (conditions, and posterior twins with ``posterior``), into
+``DIR/per_point/robustness/``, and the report gives for the map, the single setting and each
+compared setting (their draws are the single search's) the probability that every start happens
+within the bound and the 90th percentile of the worst-case jerk over the draws.
 
 Folder: the single search's files, ``per_point/<P>/`` (each point's search, a complete optimize
 folder with its own report), ``per_point/results.csv`` (the validation runs), ``ecu_map.toml``,
-``per_point.md``, ``per_point.csv``.
+``per_point.md``, ``per_point.csv`` (and ``per_point/robustness/`` with a [robustness] table).
 """
 from __future__ import annotations
 
@@ -66,12 +70,14 @@ def run_per_point(spec, out: Path, summary, trials: int, workers, scheduler, res
     single = {k: v for k, v in best.items() if k.startswith("control.")}
     rows: dict[str, dict[str, Any]] = {}
     found: dict[str, bool] = {}
+    executed = 0
     for p in spec.points:
         sub = point_spec(spec, p, hardware, single, trials)
         # every file and subfolder here was checked before any run, with the command's --force
         # (optimize.planned_files); force=True only lets the claim add the subfolder's manifest
         folder = outdir.claim(out / FOLDER / p, force=True)
         s = search(sub, folder, workers, scheduler, resume, None, evaluator, progress, time.perf_counter())
+        executed += s.runs
         found[p] = s.best is not None
         rows[p] = {**single, **(s.best or {})}
     keys = [f.key for f in spec.variables if f.key.startswith("control.")]
@@ -81,17 +87,35 @@ def run_per_point(spec, out: Path, summary, trials: int, workers, scheduler, res
     vfolder = outdir.claim(out / FOLDER, force=True)           # checked up front, as above
     items = [(name, name, settings) for name, settings in spec.compare.items()]
     items += [(SINGLE, SINGLE, dict(best)), (MAP, MAP, {**hardware, ecu_map.MAP_KEY: str(map_path.resolve())})]
-    bar = Progress(len(items) * spec.runs_per_trial, progress)
+    bar = Progress(len(items) * spec.runs_per_trial, progress, label="map validation runs")
     ev = evaluator_cls(spec, vfolder, workers, scheduler, resume, evaluator, progress, bar)
     evals = dict(zip([i[0] for i in items], ev.evaluate(items)))
+    executed += ev.executed
     end = float(spec.base["simulation.end_time_s"])
-    return _write_report(out, spec, keys, rows, found, evals, end, hardware)
+    spreads = None
+    if spec.robustness is not None and summary.spreads is not None:
+        from . import robustness
+        from .trials import OPTIMUM
+        rs = spec.robustness
+        mine = [items[-1]]                      # the map; the others' draws ran in the single search
+        rbar = Progress(len(spec.points) * rs.draws, progress, label="map robustness runs")
+        got, n = robustness.evaluate(spec, rs, vfolder, mine, evaluator_cls, workers=workers, scheduler=scheduler,
+                                     resume=resume, evaluator=evaluator, progress=progress, bar=rbar)
+        executed += n
+        spreads = {name: summary.spreads[name] for name in spec.compare if name in summary.spreads}
+        if OPTIMUM in summary.spreads:
+            spreads[SINGLE] = summary.spreads[OPTIMUM]
+        spreads[MAP] = got[MAP]
+    summary.per_point_executed = executed
+    return _write_report(out, spec, keys, rows, found, evals, end, hardware, spreads)
 
 
-def _write_report(out: Path, spec, keys, rows, found, evals, end: float, hardware: dict) -> Path:
-    from .report import _val                  # (the report module draws with matplotlib: imported here)
+def _write_report(out: Path, spec, keys, rows, found, evals, end: float, hardware: dict,
+                  spreads: dict | None = None) -> Path:
+    from .report import UNITS, _f, _val, t_cell, worst_t   # (the report module draws with matplotlib)
     names = list(evals)
     per = {n: e.per_point(end) for n, e in evals.items()}
+    ns = {n: e.no_start() for n, e in evals.items()}
     obj, bound = spec.objective, spec.t_start_max
     with outdir.replacing(out / TABLE_FILE) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
@@ -100,19 +124,22 @@ def _write_report(out: Path, spec, keys, rows, found, evals, end: float, hardwar
             w.writerow([p, *(x for n in names for x in per[n][p])])
     m, s = per[MAP], per[SINGLE]
     smoother = [p for p in spec.points if m[p][0] < s[p][0]]
-    dominates = [p for p in spec.points if m[p][0] <= s[p][0] and m[p][1] <= s[p][1]]
-    within = [p for p in spec.points if bound is None or m[p][1] <= bound]
+    dominates = [p for p in spec.points if p not in ns[MAP] and m[p][0] <= s[p][0] and m[p][1] <= s[p][1]]
+    within = [p for p in spec.points if p not in ns[MAP] and (bound is None or m[p][1] <= bound)]
     lines = [f"# {spec.title}: the ECU map by condition point", ""]
     worst_m = max(v[0] for v in m.values()), max(v[1] for v in m.values())
     worst_s = max(v[0] for v in s.values()), max(v[1] for v in s.values())
     lines += [f"One set of control settings per point ({', '.join(f'`{k}`' for k in keys)}), the engine's "
               "hardware settings held at the single search's optimum. The map is smoother than the single "
               f"setting at {len(smoother)} of {len(spec.points)} points and dominates it (smoother or as smooth, "
-              f"and no slower) at {len(dominates)}; its worst case is {worst_m[0]:.1f} m/s³ / {worst_m[1]:.3f} s "
-              f"against the single setting's {worst_s[0]:.1f} / {worst_s[1]:.3f} s"
-              + (f"; {len(within)} of {len(spec.points)} of its starts are within the bound of {bound:g} s."
-                 if bound is not None else "."), ""]
-    slower = [p for p in spec.points if m[p][1] > s[p][1]]
+              f"and no slower) at {len(dominates)}; its worst case is {worst_m[0]:.1f} m/s³ / "
+              f"{worst_t(evals[MAP], worst_m[1])} against the single setting's {worst_s[0]:.1f} / "
+              f"{worst_t(evals[SINGLE], worst_s[1])}"
+              + (f"; {len(within)} of {len(spec.points)} of its starts are within the bound of {bound:g} s"
+                 if bound is not None else "")
+              + (f"; it does not start at {', '.join(ns[MAP])}" if ns[MAP] else "") + "."
+              + (" " + _risk(spreads, spec, bound, UNITS.get(obj, "")) if spreads else ""), ""]
+    slower = [p for p in spec.points if m[p][1] > s[p][1] and p not in ns[MAP] and p not in ns[SINGLE]]
     if slower:
         dt = max(m[p][1] - s[p][1] for p in slower)
         lines.append(f"What it costs: the map starts later than the single setting at {len(slower)} of "
@@ -129,17 +156,39 @@ def _write_report(out: Path, spec, keys, rows, found, evals, end: float, hardwar
               "| point | " + " | ".join(names) + " | map vs single |", "|---|" + "---|" * (len(names) + 1)]
     for p in spec.points:
         d = 100.0 * (m[p][0] - s[p][0]) / s[p][0] if s[p][0] else float("nan")
-        lines.append(f"| {p} | " + " | ".join(f"{per[n][p][0]:.1f} / {per[n][p][1]:.3f}" for n in names)
-                     + f" | {d:+.0f} % |")
+        lines.append(f"| {p} | " + " | ".join(f"{_f(per[n][p][0], '.1f')} / {t_cell(evals[n], p, per[n][p][1])}"
+                                              for n in names) + f" | {d:+.0f} % |")
     lines += ["", "## The map (`ecu_map.toml`)", "", "| point | " + " | ".join(f"`{k}`" for k in keys) + " |",
               "|---|" + "---|" * len(keys)]
     for p in spec.points:
         note = "" if found[p] else " (nothing within the bound: the single setting)"
         lines.append(f"| {p}{note} | " + " | ".join(_val(rows[p][k]) for k in keys) + " |")
+    if spreads:
+        from . import robustness
+        from .report import _objective
+        from twin.workflows.runs.doc import Doc
+        doc = Doc()
+        robustness.add_section(doc, spec, spec.robustness, spreads, {}, _objective(spec)[2],
+                               {n: "—" if n not in evals else f"{max(v[0] for v in per[n].values()):.1f} / "
+                                f"{worst_t(evals[n], max(v[1] for v in per[n].values()))}" for n in spreads},
+                               f"`{FOLDER}/{robustness.FOLDER}/results.csv` (the map) and `{robustness.FOLDER}/results.csv` "
+                               "(the others)", UNITS.get(obj, ""))
+        lines += ["", *doc.markdown().rstrip("\n").splitlines()]
     hw = "".join(f" --set {k}={v!r}" for k, v in hardware.items())       # exact: the run reproduces the table
     lines += ["", f"Each point's own search: `{FOLDER}/<point>/report.md`. Use the map with the hardware it was "
               f"searched for: `hevtwin run SCENARIO --set {ecu_map.MAP_KEY}={_shown(out / MAP_FILE)}{hw}`."]
     return outdir.write_text(out / REPORT, "\n".join(lines) + "\n")
+
+
+def _risk(spreads: dict, spec, bound, unit: str) -> str:
+    """The map's risks over the robustness draws, and every setting's probability, in words."""
+    from . import robustness
+    from .report import _objective
+    text = robustness.risk_sentence("the map", spreads[MAP], bound, _objective(spec)[2], spec.objective, unit)
+    others = [n for n in spreads if n != MAP]
+    return text + (" Draws with every start " + (f"within {bound:g} s" if bound else "happening") + ": "
+                   + ", ".join(f"{n} {robustness.start_text(spreads[n], bound)}" for n in others) + "."
+                   if others else "")
 
 
 def _shown(path: Path) -> str:

@@ -14,12 +14,13 @@ from twin import outdir  # noqa: E402
 from twin.workflows.runs.doc import Doc  # noqa: E402
 
 from .trials import (BEST_SCENARIO, COMPARE_TABLE, OPTIMUM, TRIALS_TABLE, completed, feasible,  # noqa: E402
-                     pareto_front, result, trial_values, write_trials)
+                     finished, pareto_front, result, trial_values, write_trials)
 
 FIG = "pareto.png"
 MARKERS = {"BC": "s", "IVCT + ICA": "D", "synthesis": "*", OPTIMUM: "o"}
-#: a start's t_start ends before the run's cap; a worst t_start within this of the cap is the
-#: censored value (end_time_s - t0, t0 ~ 0.17 s) of a start that did not happen
+#: for a study written before trials recorded their "no_start" points: a start's t_start ends before
+#: the run's cap; a worst t_start within this of the cap is the censored value (end_time_s - t0,
+#: t0 ~ 0.17 s) of a start that did not happen
 NO_START_WITHIN_S = 0.3
 
 
@@ -28,8 +29,32 @@ def _f(v: float, spec: str) -> str:
 
 
 def _no_start(per_point: dict, end: float) -> bool:
-    """Whether a start at some point did not happen (its t_start is the censored end time)."""
+    """Whether a start at some point did not happen, guessed from its t_start near the censored end
+    time (only for studies whose trials do not record "no_start")."""
     return any(v[1] >= end - NO_START_WITHIN_S for v in per_point.values())
+
+
+def trial_no_start(trial, end: float) -> bool:
+    """Whether a trial has a point whose start did not happen: its recorded "no_start" points, or
+    for an old study without them the censored-time heuristic."""
+    r = result(trial)
+    return bool(r["no_start"]) if "no_start" in r else _no_start(r.get("per_point", {}), end)
+
+
+def t_cell(e, p: str, t: float) -> str:
+    """A setting's t_start at point p as the report shows it: 'no start' (with how many of the
+    draws, when there are draws), never the censored end time."""
+    ns = e.no_start()
+    if p in ns:
+        n = e.draws_per_point()
+        return "no start" + (f" ({ns[p]} of {n} draws)" if n > 1 else "")
+    return _f(t, ".3f")
+
+
+def worst_t(e, t: float) -> str:
+    """A setting's slowest start, or 'no start at A, I' where a start did not happen."""
+    ns = e.no_start()
+    return f"no start at {', '.join(ns)}" if ns else f"{t:.3f} s"
 
 
 def _count(what: str, pts: list) -> str:
@@ -46,7 +71,7 @@ def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
     obj, unit, fmt = _objective(spec)
     fig, ax = plt.subplots(figsize=(9.0, 5.2), layout="constrained")
     done = completed(study)
-    none = [t for t in done if _no_start(result(t).get("per_point", {}), end)]
+    none = [t for t in done if trial_no_start(t, end)]
     skip = {t.number for t in none}
     started = [t for t in done if t.number not in skip]
     ok = [trial_values(t) for t in started if feasible(t, spec)]
@@ -66,8 +91,7 @@ def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
         j, t = e.worst(end)
         if not math.isfinite(j):
             continue
-        pp = e.per_point(end)
-        shown[name] = (j, t, _no_start(pp, end))
+        shown[name] = (j, t, bool(e.no_start()))
     xs = [v[1] for v in ok + bad + front] + [t for j, t, n in shown.values() if not n] + (
         [spec.t_start_max] if spec.t_start_max is not None else [])
     ys = [v[0] for v in ok + bad + front] + [j for j, _, _ in shown.values()] + [trial_values(t)[0] for t in none]
@@ -95,7 +119,7 @@ def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
         ax.axvline(spec.t_start_max, ls="--", color="0.4", lw=0.9, label=f"bound t_start ≤ {spec.t_start_max:g} s")
     ax.set_xlabel(f"worst-case t_start over {', '.join(spec.points)} [s]")
     ax.set_ylabel(f"worst-case {obj} [{unit}]")
-    robust = f", × {spec.draws} draws of the uncertain factors" if spec.uncertain else ""
+    robust = f", × {spec.draws} draws of the uncertain factors" if spec.robust else ""
     ax.set_title(f"{spec.title}{robust}", fontsize=10)
     ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ax.grid(alpha=0.3)
@@ -103,12 +127,13 @@ def pareto_figure(path: Path, spec, study, refs: dict, end: float) -> None:
     plt.close(fig)
 
 
-def write_best(path: Path, spec, best, values: tuple[float, float]) -> None:
+def write_best(path: Path, spec, best, values: tuple[float, float], no_start: dict | None = None) -> None:
     sc = spec.base.with_overrides(dict(best.params))
+    t = f"no start at {', '.join(no_start)}" if no_start else f"{values[1]:.4f} s"
     head = (f"# Best start settings of `hevtwin optimize {spec.path.name}` (trial {best.number}):\n"
             f"# worst case over points {', '.join(spec.points)}: {spec.objective} {values[0]:.4g} "
             f"{UNITS.get(spec.objective, '')}, "
-            f"t_start {values[1]:.4f} s" + (f" (bound {spec.t_start_max:g} s)" if spec.t_start_max else "") + ".\n"
+            f"t_start {t}" + (f" (bound {spec.t_start_max:g} s)" if spec.t_start_max else "") + ".\n"
             "# Settings: " + ", ".join(f"{k} = {v!r}" for k, v in best.params.items()) + "\n"
             f"# Runs at point {sc['operating_point.name']}; set operating_point.name for another.\n")
     outdir.write_text(path, head + sc.to_toml())
@@ -119,38 +144,46 @@ def write_outputs(out: Path, spec, study, best, refs: dict, spreads: dict | None
     end = float(spec.base["simulation.end_time_s"])
     write_trials(out / TRIALS_TABLE, study, spec)
     if best is not None:
-        write_best(out / BEST_SCENARIO, spec, best, refs[OPTIMUM].worst(end))
+        write_best(out / BEST_SCENARIO, spec, best, refs[OPTIMUM].worst(end), refs[OPTIMUM].no_start())
     pareto_figure(out / FIG, spec, study, refs, end)
     names = list(refs)
     pp = {n: refs[n].per_point(end) for n in names}
+    ns = {n: refs[n].no_start() for n in names}
     with outdir.replacing(out / COMPARE_TABLE) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["point", *(f"{n} {q}" for n in names for q in (spec.objective, "t_start"))])
+        w = csv.writer(fh, lineterminator="\n")       # t_start of a run that did not start: censored, counted
+        w.writerow(["point", *(f"{n} {q}" for n in names for q in (spec.objective, "t_start")),
+                    *(f"{n} not_started" for n in names)])
         for p in [*spec.points, "worst"]:
             vals = [refs[n].worst(end) if p == "worst" else pp[n][p] for n in names]
-            w.writerow([p, *(repr(float(x)) for v in vals for x in v)])
+            w.writerow([p, *(repr(float(x)) for v in vals for x in v),
+                        *(sum(ns[n].values()) if p == "worst" else ns[n].get(p, 0) for n in names)])
 
     doc = Doc()
     doc.h(1, spec.title)
     if spec.description:
         doc.p(spec.description)
-    short = summary_paragraph(spec, best, pp, {n: refs[n].worst(end) for n in names})
+    short = summary_paragraph(spec, best, pp, {n: refs[n].worst(end) for n in names}, ns, spreads)
     if short:
         doc.p(short)
     done = completed(study)
-    n_fail = sum(1 for t in study.trials if t.state.name == "FAIL")
-    doc.p(f"Mode `{spec.mode}`, sampler `{spec.sampler}`, {len(study.trials)} trials ({len(done)} complete, "
-          f"{sum(feasible(t, spec) for t in done)} feasible, {n_fail} failed), each at points "
-          f"{', '.join(spec.points)}" + (f" × {spec.draws} draws of " + ", ".join(f"`{f.key}` ({f.describe()})"
-                                                                                  for f in spec.uncertain)
-                                         if spec.uncertain else "")
+    ran = finished(study)
+    n_fail = sum(1 for t in ran if t.state.name == "FAIL")
+    n_none = sum(1 for t in done if trial_no_start(t, end))
+    doc.p(f"Mode `{spec.mode}`, sampler `{spec.sampler}`, {len(ran)} trials ({len(done)} complete, "
+          f"{sum(feasible(t, spec) for t in done)} feasible, {n_fail} failed, {n_none} with a start that did not "
+          f"happen), each at points {', '.join(spec.points)}" + (f" × {robust_words(spec)}" if spec.robust else "")
           + f"; engine `{spec.base['engine.model']}`. Objective: the worst-case {obj}"
           + (f" subject to worst-case t_start ≤ {spec.t_start_max:g} s" if spec.t_start_max else "")
           + (f"; the Pareto front of worst-case {obj} against worst-case t_start." if spec.mode == "pareto" else "."))
     seeded = study.user_attrs.get("seeded", [])
-    if seeded:
-        doc.p("The search was seeded with " + ", ".join(f"**{n}**" for n in seeded)
+    waiting = {t.number for t in study.trials if t.state.name == "WAITING"}
+    reached = [n for i, n in enumerate(seeded) if i not in waiting]
+    if reached:
+        doc.p("The search was seeded with " + ", ".join(f"**{n}**" for n in reached)
               + " as its first trials (the [compare] settings inside the variables' ranges).")
+    if len(reached) < len(seeded):
+        doc.p("Not reached by the budget of " + f"{len(ran)} trials, so not tried as a seed: "
+              + ", ".join(f"**{n}**" for n in seeded if n not in reached) + ".")
     doc.table(["variable", "range or values", OPTIMUM],
               [[f"`{f.key}`", f.describe(), "—" if best is None else _val(best.params[f.key])]
                for f in spec.variables])
@@ -161,23 +194,28 @@ def write_outputs(out: Path, spec, study, best, refs: dict, spreads: dict | None
     front = pareto_front(study, spec)
     if front:
         doc.table(["trial", f"worst {obj}", "worst t_start", *[f"`{f.key}`" for f in spec.variables]],
-                  [[str(t.number), fmt(trial_values(t)[0]), _f(trial_values(t)[1], ".3f"),
+                  [[str(t.number), fmt(trial_values(t)[0]),
+                    "no start" if trial_no_start(t, end) else _f(trial_values(t)[1], ".3f"),
                     *(_val(t.params[f.key]) for f in spec.variables)] for t in front])
     doc.h(2, "Per point")
-    note = " (worst over the draws)" if spec.uncertain else ""
+    note = " (worst over the draws)" if spec.robust else ""
     doc.p(f"{obj} [{unit}] / t_start [s] at each point{note}; the settings: "
           + "; ".join(f"**{n}** " + (", ".join(f"`{k}` = {_val(v)}" for k, v in refs[n].settings.items()) or "the base")
                       for n in names) + ".")
     body = []
     for p in [*spec.points, "worst"]:
         vals = {n: refs[n].worst(end) if p == "worst" else pp[n][p] for n in names}
-        row = [p] + [f"{fmt(vals[n][0])} / {_f(vals[n][1], '.3f')}" for n in names]
+        row = [p] + [f"{fmt(vals[n][0])} / "
+                     + (worst_t(refs[n], vals[n][1]).removesuffix(" s") if p == "worst" else
+                        t_cell(refs[n], p, vals[n][1])) for n in names]
         if OPTIMUM in vals and "synthesis" in vals:
-            row.append(_verdict(vals[OPTIMUM], vals["synthesis"]))
+            started = p == "worst" and not (ns[OPTIMUM] or ns["synthesis"]) or (
+                p != "worst" and p not in ns[OPTIMUM] and p not in ns["synthesis"])
+            row.append(_verdict(vals[OPTIMUM], vals["synthesis"]) if started else "— (no start)")
         body.append(row)
     head = ["point", *names] + ([f"optimum vs synthesis ({obj})"] if OPTIMUM in names and "synthesis" in names else [])
     doc.table(head, body)
-    goal = goal_sentence(spec, pp, {n: refs[n].worst(end) for n in names})
+    goal = goal_sentence(spec, pp, {n: refs[n].worst(end) for n in names}, ns)
     if goal:
         doc.p(goal)
     for n in names:
@@ -185,8 +223,10 @@ def write_outputs(out: Path, spec, study, best, refs: dict, spreads: dict | None
             doc.p(comparison_sentence(n, refs[n], refs[OPTIMUM], spec, end))
     if spreads:
         from .robustness import add_section
-        add_section(doc, spec, spec.robustness, spreads, {n: refs[n].worst(end) for n in names}, fmt)
-    failed = [t for t in study.trials if t.state.name == "FAIL"]
+        add_section(doc, spec, spec.robustness, spreads, {n: refs[n].worst(end) for n in names}, fmt,
+                    {n: f"{fmt(refs[n].worst(end)[0])} / {worst_t(refs[n], refs[n].worst(end)[1])}" for n in names},
+                    unit=unit)
+    failed = [t for t in ran if t.state.name == "FAIL"]
     if failed:
         doc.h(2, "Failed trials")
         doc.table(["trial", "error"], [[str(t.number), result(t).get("error", "")] for t in failed[:30]])
@@ -206,9 +246,13 @@ def comparison_sentence(name: str, ref, opt, spec, end: float) -> str:
     obj, unit, fmt = _objective(spec)
     slow = max(pts, key=lambda p: pr[p][1]) if pts else None
     bound = spec.t_start_max
-    infeasible = bool(bound) and t_ref > bound
-    breaks = (f"its slowest start, {t_ref:.3f} s at {slow}, breaks the t_start bound of {bound:g} s"
-              if infeasible else "")
+    none = ref.no_start()
+    infeasible = bool(none) or (bool(bound) and t_ref > bound)
+    if none:
+        breaks = f"it does not start at {', '.join(none)} (no start within the run)"
+    else:
+        breaks = (f"its slowest start, {t_ref:.3f} s at {slow}, breaks the t_start bound of {bound:g} s"
+                  if infeasible else "")
     if not smoother:
         return (f"**{name}**: the optimum is smoother at every point (worst {obj} {fmt(j_opt)} against "
                 f"{fmt(j_ref)} {unit})" + (f", and {name} cannot be chosen anyway: {breaks}." if infeasible else "."))
@@ -255,33 +299,62 @@ def _dominates(opt: tuple[float, float], ref: tuple[float, float]) -> bool:
     return opt[0] <= 1.01 * ref[0] and opt[1] <= ref[1] + 1e-3
 
 
-def summary_paragraph(spec, best, pp: dict, worst: dict) -> str | None:
+def _slowest(worst: tuple[float, float], none: dict) -> str:
+    """'slowest start 0.885 s', or 'no start at A' where a start did not happen."""
+    return f"no start at {', '.join(none)}" if none else f"slowest start {worst[1]:.3f} s"
+
+
+def summary_paragraph(spec, best, pp: dict, worst: dict, no_start: dict | None = None,
+                      spreads: dict | None = None) -> str | None:
     """The report's first paragraph, in words: what to set, what it buys against BC and the
-    synthesis, what it costs in start time."""
+    synthesis, what it costs in start time, and every risk the report's tables show: a start that
+    did not happen (nominal, or in robustness draws), draws outside the bound, failed runs.
+    ``no_start``: name -> {point: runs not started}; ``spreads``: the robustness table's."""
     if best is None or OPTIMUM not in pp:
         return None
     obj, unit, fmt = _objective(spec)
+    ns = no_start or {}
     o = pp[OPTIMUM]
     pts = [p for p in spec.points if p in o]
     text = ("**In short.** Set " + ", ".join(f"`{k}` = {_val(v)}" for k, v in best.params.items())
             + f" at every point: the worst case over {', '.join(pts)} is {fmt(worst[OPTIMUM][0])} {unit} with the "
-            f"slowest start {worst[OPTIMUM][1]:.3f} s.")
+            f"{_slowest(worst[OPTIMUM], ns.get(OPTIMUM))}.")
     for name in ("BC", "synthesis"):
         if name not in pp:
             continue
         r = pp[name]
+        none = ns.get(name, {})
         better = [p for p in pts if o[p][0] < r[p][0]]
         d = [100.0 * (r[p][0] - o[p][0]) / r[p][0] for p in better if r[p][0]]
         quicker = [p for p in pts if o[p][1] < r[p][1]]
-        text += (f" Against {name} ({fmt(worst[name][0])} {unit}, slowest start {worst[name][1]:.3f} s) it is "
+        text += (f" Against {name} ({fmt(worst[name][0])} {unit}, {_slowest(worst[name], none)}) it is "
                  f"smoother at {len(better)} of {len(pts)} points" + (_by(d) if d else "")
                  + f" and quicker at {len(quicker)}")
-        slower = [o[p][1] - r[p][1] for p in pts if o[p][1] > r[p][1]]
+        both = [p for p in pts if p not in none and p not in ns.get(OPTIMUM, {})]   # both started
+        slower = [o[p][1] - r[p][1] for p in both if o[p][1] > r[p][1]]
         text += (f"; where it is slower, by up to {max(slower):.3f} s." if slower else ".")
-        if name == "synthesis" and spec.t_start_max and worst[name][1] > spec.t_start_max and better != pts:
-            text += (f" The synthesis is the smoother at {len(pts) - len(better)} of {len(pts)} points, but its slowest "
-                     f"start breaks the {spec.t_start_max:g} s bound, and no single setting within the bound "
-                     "matched it; an ECU map by point can (`--per-point`).")
+        if name == "synthesis" and spec.t_start_max and (none or worst[name][1] > spec.t_start_max) and better != pts:
+            how = "it does not start at " + ", ".join(none) if none else f"its slowest start breaks the " \
+                f"{spec.t_start_max:g} s bound"
+            text += (f" The synthesis is the smoother at {len(pts) - len(better)} of {len(pts)} points, but {how}, "
+                     "and no single setting within the bound matched it; an ECU map by point can (`--per-point`).")
+    if spreads and OPTIMUM in spreads:
+        from .robustness import risk_sentence, start_text
+        bound = spec.t_start_max
+        text += " " + risk_sentence("the optimum", spreads[OPTIMUM], bound, fmt, obj, unit)
+        others = [n for n in spreads if n != OPTIMUM]
+        if others:
+            text += (" Draws with every start " + (f"within {bound:g} s" if bound else "happening") + ": "
+                     + ", ".join(f"{n} {start_text(spreads[n], bound)}" for n in others) + ".")
+    return text
+
+
+def robust_words(spec) -> str:
+    """What a robust search's draws vary: '3 draws of `key` (...), each with posterior draw k of the twin'."""
+    text = f"{spec.draws} draws of " + ", ".join(f"`{f.key}` ({f.describe()})" for f in spec.uncertain)
+    if spec.twin_draws:
+        text = (text + ", each with" if spec.uncertain else f"{spec.draws} draws of") + \
+            " the twin's calibrated parameters (posterior draw k of the file, paired with draw k)"
     return text
 
 
@@ -290,21 +363,26 @@ def _by(d: list[float]) -> str:
     return f" (by {lo} %)" if lo == hi else f" (by {lo}–{hi} %)"
 
 
-def goal_sentence(spec, pp: dict, worst: dict) -> str | None:
+def goal_sentence(spec, pp: dict, worst: dict, no_start: dict | None = None) -> str | None:
     """Against the synthesis: at how many points the optimum is no harsher, with every start within
-    the bound (the issue's goal: at least 8 of 9)."""
+    the bound (the issue's goal: at least 8 of 9). ``no_start``: name -> {point: runs not started}."""
     if OPTIMUM not in pp or "synthesis" not in pp:
         return None
+    ns = no_start or {}
     obj = spec.objective
     pts = [p for p in spec.points if p in pp[OPTIMUM] and p in pp["synthesis"]]
     no_harsher = [p for p in pts if pp[OPTIMUM][p][0] <= 1.01 * pp["synthesis"][p][0]]
-    dominated = [p for p in pts if _dominates(pp[OPTIMUM][p], pp["synthesis"][p])]
-    t_opt, t_syn = worst[OPTIMUM][1], worst["synthesis"][1]
+    none_o, none_s = ns.get(OPTIMUM, {}), ns.get("synthesis", {})
+    dominated = [p for p in pts if p not in none_o and _dominates(pp[OPTIMUM][p], pp["synthesis"][p])]
     bound = spec.t_start_max
-    within = bound is None or t_opt <= bound
+
+    def slowest(name: str, none: dict, it: str) -> str:
+        if none:
+            return f"no start at {', '.join(none)}"
+        t = worst[name][1]
+        return f"{t:.3f} s" + (f", {'within' if t <= bound else 'beyond'} {it}" if bound else "")
     return (f"Against the synthesis: the optimum is no harsher in {obj} at {len(no_harsher)} of {len(pts)} points"
             + (f" (not at {', '.join(p for p in pts if p not in no_harsher)})" if len(no_harsher) < len(pts) else "")
             + f" and dominates it (no harsher and no slower) at {len(dominated)}; its slowest start is "
-            f"{t_opt:.3f} s" + (f", {'within' if within else 'beyond'} the bound of {bound:g} s" if bound else "")
-            + f" (the synthesis: {t_syn:.3f} s"
-            + (f", {'within' if bound is None or t_syn <= bound else 'beyond'} it)." if bound else ")."))
+            + slowest(OPTIMUM, none_o, f"the bound of {bound:g} s" if bound else "")
+            + f" (the synthesis: {slowest('synthesis', none_s, 'it')}).")

@@ -115,7 +115,7 @@ def run_all(spec_path, samplers, seeds, out, trials=96, batch=16, workers=None, 
     if not samplers or not seeds or min(seeds) < 0:
         raise HevtwinError("--samplers and --seeds: give at least one of each (seeds >= 0)")
     spec_path = Path(spec_path)
-    spec = load_spec(spec_path, overrides, trials, batch)      # a bad spec or option: one line, before any run
+    spec = load_spec(spec_path, overrides, trials, batch, with_robustness=False)   # one line, before any run
     out = outdir.claim(out, force, (RECORD, REPORT, FIGURE))
     records = json.loads((out / RECORD).read_text()) if (out / RECORD).is_file() else {}
     tree = search_tree(spec_path)                               # read once: every search gets the same spec

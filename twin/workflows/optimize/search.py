@@ -129,12 +129,14 @@ def _finished(study) -> int:
 
 
 def tell(study, trial, ev, spec) -> None:
-    """Report a trial's evaluation to Optuna (one user attribute "result": per point, worst point, error)."""
+    """Report a trial's evaluation to Optuna (one user attribute "result": per point, worst point, the
+    points where a run did not start (its t_start is the censored end time), error)."""
     from optuna.trial import TrialState
     end = float(spec.base["simulation.end_time_s"])
     j, t = ev.worst(end)
     ok = math.isfinite(j) and math.isfinite(t)
     trial.set_user_attr("result", {"per_point": {p: list(v) for p, v in ev.per_point(end).items()},
+                                   "no_start": [p for p in spec.points if p in ev.no_start()],
                                    "worst_point": ev.worst_point(end) if ok else "",
                                    "error": "" if ok else (ev.error() or "a run gave no j_max or t_start")})
     if not ok:

@@ -12,8 +12,14 @@ OPTIMUM = "optimum"
 
 
 def result(trial) -> dict:
-    """What the search recorded on a trial: per_point {point: [j_max, t_start]}, worst_point, error."""
+    """What the search recorded on a trial: per_point {point: [j_max, t_start]}, no_start [points whose
+    start did not happen], worst_point, error (a study written before no_start has no such key)."""
     return trial.user_attrs.get("result", {})
+
+
+def finished(study) -> list:
+    """The trials that ran (complete or failed): not the seeds still waiting for a budget to reach them."""
+    return [t for t in study.trials if t.state.name != "WAITING"]
 
 
 def feasible(trial, spec) -> bool:
@@ -55,10 +61,10 @@ def write_trials(path: Path, study, spec) -> None:
     with outdir.replacing(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["trial", "state", "j_max_worst", "t_start_worst", "feasible", "pareto", "worst_point", *keys,
-                    "error", "per_point"])
-        for t in study.trials:
+                    "error", "per_point", "no_start"])
+        for t in finished(study):
             r, done = result(t), t.state.name == "COMPLETE"
             j, ts = trial_values(t) if done else ("", "")
             w.writerow([t.number, t.state.name, j, ts, feasible(t, spec) if done else "", t.number in front,
                         r.get("worst_point", ""), *(json.dumps(t.params.get(k)) for k in keys), r.get("error", ""),
-                        json.dumps(r.get("per_point", {}))])
+                        json.dumps(r.get("per_point", {})), json.dumps(r.get("no_start", []))])
