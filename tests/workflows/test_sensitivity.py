@@ -212,3 +212,82 @@ def test_the_pool_and_dask_give_the_serial_indices(tmp_path):
         run_sensitivity(spec, out=tmp_path / "d", scheduler=cluster.scheduler_address, evaluator=ISHIGAMI,
                         progress=io.StringIO())
     assert (tmp_path / "d" / "indices.csv").read_text() == (tmp_path / "s" / "indices.csv").read_text()
+
+
+# --- the report's lists follow their stated rule; Morris needs two trajectories ------------
+#: j_max of the shipped study (docs/sensitivity/report.md): Morris μ* and Sobol' S_T per factor
+SHIPPED_J_MAX = {
+    "engine.ivc_deg": (94.0, 0.597), "engine.ert_ratio": (71.1, 0.335), "engine.manifold_pressure_kPa": (46.3, 0.179),
+    "operating_point.name": (41.3, 0.210), "battery.discharge_limit_kW": (27.4, 0.051),
+    "control.scurve_b": (26.2, 0.087), "control.compensation": (23.8, 0.086), "battery.charge_limit_kW": (22.9, 0.114),
+    "control.torque_rate_limit_Nm_s": (22.0, 0.061), "motors.mg2_torque_ratio": (20.7, 0.068),
+    "motors.mg1_torque_ratio": (19.4, 0.186), "battery.soc_pct": (19.2, 0.021), "battery.temperature_C": (11.4, 0.021),
+    "engine.coolant_temp_C": (10.5, 0.008), "engine.initial_crank_angle_deg": (9.55, 0.043),
+    "control.scurve_a": (3.28, 0.022), "control.scurve_c": (2.58, 0.002)}
+
+
+def _outcomes(table: dict):
+    """Morris and Sobol' outcomes of j_max with the given (μ*, S_T); every effect lowers j_max."""
+    from twin.workflows.sensitivity.sensitivity import Outcome
+    morris = {k: {"mu_star": m, "mu_star_conf": 0.1 * m, "sigma": 0.5 * m, "mu": -m} for k, (m, _) in table.items()}
+    sobol = {k: {"S1": 0.5 * st, "S1_conf": 0.01, "ST": st, "ST_conf": 0.02} for k, (_, st) in table.items()}
+    return [Outcome("morris", "j_max", morris, None, 10, 10, 0, 0), Outcome("sobol", "j_max", sobol, None, 10, 10, 0, 0)]
+
+
+def _spec(keys):
+    from types import SimpleNamespace
+
+    from twin.workflows.runs.factors import Factor
+    return SimpleNamespace(factors=[Factor(k, values=("A", "B", "C")) if k == "operating_point.name" else
+                                    Factor(k, values=(500, "none")) if k.endswith("rate_limit_Nm_s") else
+                                    Factor(k, values=(False, True)) if k == "control.compensation" else
+                                    Factor(k, 0.0, 1.0) for k in keys], outputs=["j_max"])
+
+
+def test_the_lists_hold_every_factor_by_morris_or_sobol_in_s_t_order():
+    """On the shipped j_max indices: the settings list holds all seven settings with μ* ≥ 10 % of the
+    largest or S_T ≥ 0.05 (MG1's torque ratio second: S_T 0.19, though its μ* is 11th), nothing
+    truncated, and the text states the rule; the In short names the first two and counts the rest."""
+    from twin.workflows.runs.doc import Doc
+    from twin.workflows.sensitivity.report import choice_section, influential, short_paragraph
+    spec = _spec(list(SHIPPED_J_MAX))
+    outcomes = _outcomes(SHIPPED_J_MAX)
+    ranked = influential(spec, outcomes)["j_max"]
+    settings = [k for k in ranked if k.startswith(("control.", "motors.", "engine.ivc", "engine.initial"))]
+    assert settings == ["engine.ivc_deg", "motors.mg1_torque_ratio", "control.scurve_b", "control.compensation",
+                        "motors.mg2_torque_ratio", "control.torque_rate_limit_Nm_s", "engine.initial_crank_angle_deg"]
+    assert "control.scurve_a" not in ranked and "engine.coolant_temp_C" in ranked     # μ* 10.5 ≥ 9.4
+    assert "battery.soc_pct" in ranked                  # μ* 19.2: listed by Morris though S_T is 0.02
+    doc = Doc()
+    choice_section(doc, spec, outcomes)
+    md = doc.markdown()
+    block = md.split("**j_max, settings:**")[1].split("**j_max, conditions:**")[0]
+    bullets = [line for line in block.splitlines() if line.startswith("- ")]
+    assert len(bullets) == 7 and "`motors.mg1_torque_ratio`" in bullets[1] and "S_T = 0.19" in bullets[1]
+    assert "μ* at least 10 % of the largest (Morris) or S_T at least 0.05 (Sobol')" in md
+    short = short_paragraph(spec, outcomes)
+    assert "the settings `engine.ivc_deg` (higher lowers it), `motors.mg1_torque_ratio` (higher lowers it) and " \
+           "5 more" in short and "μ* ≥ 10 % of the largest or S_T ≥ 0.05" in short
+
+
+def test_either_method_lists_a_factor_and_morris_alone_orders_by_mu_star():
+    from twin.workflows.sensitivity.report import influential
+    table = {"engine.ivc_deg": (100.0, 0.8), "control.scurve_b": (20.0, 0.01), "control.scurve_c": (1.0, 0.3),
+             "control.scurve_a": (5.0, 0.02)}
+    spec, outcomes = _spec(list(table)), _outcomes(table)
+    assert influential(spec, outcomes)["j_max"] == ["engine.ivc_deg", "control.scurve_c", "control.scurve_b"]
+    assert influential(spec, outcomes[:1])["j_max"] == ["engine.ivc_deg", "control.scurve_b"]     # Morris only
+
+
+@pytest.mark.parametrize("argv, spec_text, message", [
+    (["--trajectories", "1"], "", "--trajectories 1: Morris needs at least 2 trajectories"),
+    ([], "[morris]\ntrajectories = 1\n", "morris.trajectories = 1: Morris needs at least 2 trajectories"),
+])
+def test_morris_with_one_trajectory_is_refused_before_any_run(tmp_path, capsys, argv, spec_text, message):
+    spec = write(tmp_path, f'base = {BASE}\n{spec_text}[factors]\n"engine.ivc_deg" = [50, 150]\n'
+                           '"engine.coolant_temp_C" = [25, 85]\n')
+    assert main(["sensitivity", str(spec), "--out", str(tmp_path / "o"), "--evaluator", ISHIGAMI, *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err and not (tmp_path / "o").exists()
+    # Sobol' alone does not need Morris's trajectories
+    assert load_spec(spec, methods=["sobol"], trajectories=1).methods == ["sobol"]

@@ -3,7 +3,9 @@
 Which factors dominate: the top of the ranking (μ*, or S_T ≥ 0.1); negligible: S_T + CI below
 0.01 (or μ* below 2 % of the largest). Which interact: Sobol' S_T − S1 above 0.05 and above the
 S_T CI, with S_T ≥ 0.05; Morris σ/μ* > 1 (the effect changes with where the others are: nonlinear or
-interacting; Morris cannot tell which).
+interacting; Morris cannot tell which). Which settings make the start smooth (and the "In short"):
+every factor with μ* ≥ 10 % of the largest or S_T ≥ 0.05 (LIST_RULE), settings apart from
+conditions, none left out.
 """
 from __future__ import annotations
 
@@ -205,26 +207,68 @@ def direction_words(f, o) -> str:
     return text
 
 
+#: the lists of "Which settings make the start smooth": a factor is listed when either method finds it
+#: influential: Morris μ* at least MU_SHARE of the largest, or Sobol' S_T at least LIST_ST
+MU_SHARE, LIST_ST = 0.1, 0.05
+LIST_RULE = (f"μ* at least {100 * MU_SHARE:g} % of the largest (Morris) or S_T at least {LIST_ST:g} (Sobol'), "
+             "the largest S_T first (μ* where there is no Sobol' analysis)")
+RULE_SHORT = f"μ* ≥ {100 * MU_SHARE:g} % of the largest or S_T ≥ {LIST_ST:g}, the largest S_T first"
+
+
+def influential(spec, outcomes: list) -> dict[str, list[str]]:
+    """Output -> every factor the rule LIST_RULE lists for it, the largest S_T first (μ* without
+    Sobol'; a factor only one method lists stays in its order after those the ordering ranks)."""
+    morris = {o.output: o for o in outcomes if o.method == "morris" and o.indices}
+    sobol = {o.output: o for o in outcomes if o.method == "sobol" and o.indices}
+    keys = [f.key for f in spec.factors]
+    out = {}
+    for output in [x for x in spec.outputs if x in morris or x in sobol]:
+        m, so = morris.get(output), sobol.get(output)
+        listed = set()
+        if m:
+            top = max(max(m.indices[k]["mu_star"] for k in keys), 1e-300)
+            listed |= {k for k in keys if m.indices[k]["mu_star"] >= MU_SHARE * top}
+        if so:
+            listed |= {k for k in keys if so.indices[k]["ST"] >= LIST_ST}
+        order = so.ranking() if so else m.ranking()
+        out[output] = [k for k in order if k in listed]
+    return out
+
+
+def _numbers(key: str, m, so) -> str:
+    """'μ* = 23.8, S_T = 0.09 ± 0.03' of one factor (what there is)."""
+    parts = []
+    if m:
+        parts.append(f"μ* = {m.indices[key]['mu_star']:.3g}")
+    if so:
+        parts.append(f"S_T = {so.indices[key]['ST']:.2f} ± {so.indices[key]['ST_conf']:.2f}")
+    return ", ".join(parts)
+
+
 def choice_section(doc, spec, outcomes: list) -> None:
-    """What an engineer can choose, apart from what he cannot, with each top factor's direction."""
-    morris = [o for o in outcomes if o.method == "morris" and o.indices]
-    if not morris:
+    """What an engineer can choose, apart from what he cannot, with each listed factor's direction
+    (Morris) and size (μ*, S_T): every factor the rule LIST_RULE lists, none left out."""
+    lists = influential(spec, outcomes)
+    if not lists:
         return
+    morris = {o.output: o for o in outcomes if o.method == "morris" and o.indices}
+    sobol = {o.output: o for o in outcomes if o.method == "sobol" and o.indices}
     factors = {f.key: f for f in spec.factors}
     doc.h(2, "Which settings make the start smooth")
     doc.p("Settings are what a calibration or control engineer chooses (control and engine settings, "
           "motor sizing); conditions are what he cannot (the operating point, the battery's state and "
-          "limits, the engine's condition and its ripple). Each list holds the factors with μ* at least "
-          "10 % of the largest, the most influential first; directions come from the Morris elementary "
-          "effects (μ: their signed mean).")
-    for o in morris:
-        rank = [k for k in o.ranking() if k in factors]
-        top = max(o.indices[rank[0]]["mu_star"], 1e-300)
+          f"limits, the engine's condition and its ripple). Each list holds every factor with {LIST_RULE}; "
+          "directions come from the Morris elementary effects (μ: their signed mean).")
+    for output, ranked in lists.items():
+        m, so = morris.get(output), sobol.get(output)
         for label, keep in (("settings", lambda k: not is_condition(k)), ("conditions", is_condition)):
-            ks = [k for k in rank if keep(k) and o.indices[k]["mu_star"] >= 0.1 * top][:4]
-            doc.p(f"**{o.output}, {label}:**" + ("" if ks else " none."))
+            ks = [k for k in ranked if keep(k)]
+            doc.p(f"**{output}, {label}:**" + ("" if ks else " none."))
             if ks:
-                doc.bullets([direction_words(factors[k], o) + "." for k in ks])
+                doc.bullets([(direction_words(factors[k], m) + f"; {_numbers(k, None, so)}" if m and so else
+                              direction_words(factors[k], m) if m else
+                              f"`{k}` ({_numbers(k, None, so)}; no Morris run, so no direction)") + "."
+                             for k in ks])
 
 
 def _way(f, o) -> str:
@@ -240,33 +284,37 @@ def _way(f, o) -> str:
 
 
 def short_paragraph(spec, outcomes: list) -> str | None:
-    """The report's first paragraph, in words: per output, the settings and conditions that decide it
-    (Morris μ*, at least 10 % of the largest), the directions of the top settings, what is negligible
-    for every output, and how sure the top Sobol' indices are."""
+    """The report's first paragraph, in words: per output the first two settings and conditions of
+    the lists below (their rule, LIST_RULE) with the directions of the settings and how many more the
+    lists hold, what is negligible for every output, and how sure the top Sobol' indices are."""
+    lists = influential(spec, outcomes)
     morris = {o.output: o for o in outcomes if o.method == "morris" and o.indices}
     sobol = {o.output: o for o in outcomes if o.method == "sobol" and o.indices}
-    if not morris:
+    if not lists:
         return None
     factors = {f.key: f for f in spec.factors}
+
+    def named(ks: list[str], o, directions: bool) -> str:
+        if not ks:
+            return "none"
+        text = ", ".join(f"`{k}`" + (f" ({_way(factors[k], o)})" if directions and o else "") for k in ks[:2])
+        return text + (f" and {len(ks) - 2} more" if len(ks) > 2 else "")
     parts = []
-    for out, o in morris.items():
-        rank = [k for k in o.ranking() if k in factors]
-        top = max(o.indices[rank[0]]["mu_star"], 1e-300)
-        big = [k for k in rank if o.indices[k]["mu_star"] >= 0.1 * top]
-        st = [k for k in big if not is_condition(k)][:2]
-        co = [k for k in big if is_condition(k)][:2]
-        parts.append(f"{out}: the settings " + (", ".join(f"`{k}` ({_way(factors[k], o)})" for k in st) or "none")
-                     + ", the conditions " + (", ".join(f"`{k}`" for k in co) or "none"))
+    for out, ranked in lists.items():
+        st = [k for k in ranked if not is_condition(k)]
+        co = [k for k in ranked if is_condition(k)]
+        parts.append(f"{out}: the settings {named(st, morris.get(out), True)}, the conditions "
+                     f"{named(co, morris.get(out), False)}")
     negligible = [k for k in factors if all(o.indices[k]["mu_star"] < 0.02 * max(
-        o.indices[o.ranking()[0]]["mu_star"], 1e-300) for o in morris.values())]
-    text = "**In short.** What decides each output (Morris μ* ≥ 10 % of the largest, the largest first): " \
-        + "; ".join(parts) + "."
+        o.indices[o.ranking()[0]]["mu_star"], 1e-300) for o in morris.values())] if morris else []
+    text = (f"**In short.** What decides each output (the first two of each list under \"Which settings make the "
+            f"start smooth\": {RULE_SHORT}): " + "; ".join(parts) + ".")
     if negligible:
-        text += f" Negligible for every output: {_names(negligible)}."
+        text += f" Negligible for every output (Morris μ* < 2 % of the largest): {_names(negligible)}."
     if sobol:
         ci = {out: max(o.indices[k]["ST_conf"] for k in o.ranking()[:3]) for out, o in sobol.items()}
         n = next(iter(sobol.values())).groups_total
-        text += (f" The top three Sobol' S_T are known to ± " + ", ".join(f"{v:.2f} ({out})" for out, v in ci.items())
+        text += (" The top three Sobol' S_T are known to ± " + ", ".join(f"{v:.2f} ({out})" for out, v in ci.items())
                  + f" at N = {n} base samples.")
     return text
 

@@ -54,7 +54,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from twin import outdir
-from twin.errors import HevtwinError
+from twin.errors import HevtwinError, ScenarioError
 from twin.workflows.runs.batch import Run, claim_out, execute_runs, folder_locked, make_run
 from twin.workflows.runs.factors import (Factor, base_scenario, fail, option_int, parse_factors, positive_int,
                                          read_spec, section, string_list)
@@ -65,6 +65,7 @@ METHODS = ("morris", "sobol")
 MORRIS_KEYS = ("trajectories", "levels", "seed", "bootstrap")
 SOBOL_KEYS = ("n", "bootstrap", "conf_level", "seed")
 SAMPLE_TABLE, INDICES_TABLE, REPORT = "sample.csv", "indices.csv", "report.md"
+MIN_TRAJECTORIES = 2                 # Morris: the fewest trajectories its indices are computed from
 
 
 @dataclass
@@ -128,6 +129,12 @@ def load_spec(path: str | Path, overrides: dict[str, Any] | None = None, methods
         morris["trajectories"] = trajectories
     if option_int("--sobol-n", sobol_n, 2) is not None:
         sobol["n"] = sobol_n
+    # the indices need two groups that finished: Morris's μ* is a mean over trajectories (its CI a
+    # bootstrap over them), Sobol' N >= 2 base samples (the spec's minimum and --sobol-n's)
+    if "morris" in methods and morris["trajectories"] < MIN_TRAJECTORIES:
+        where = "--trajectories" if trajectories is not None else f"{path}: morris.trajectories ="
+        raise ScenarioError(f"{where} {morris['trajectories']}: Morris needs at least {MIN_TRAJECTORIES} trajectories "
+                            "(its indices are a mean over them)")
     if sobol["n"] & (sobol["n"] - 1):
         fail(path, f"sobol.n: expected a power of 2 (Sobol' sequence), got {sobol['n']}")
     name = str(tree.get("name", path.stem))
