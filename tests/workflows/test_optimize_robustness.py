@@ -227,7 +227,7 @@ def test_a_robust_search_over_posterior_draws_alone(tmp_path):
     rows = [r for r in read_table(out / "results.csv") if r["study"] == "trial" and r["value"] == "0"]
     got = [json.loads(r["overrides"])["data.driveline.tds.stop_angle_deg"] for r in rows]
     assert got == [t["data.driveline.tds.stop_angle_deg"] for t in twins] * 2        # A's draws, then C's
-    assert "posterior draw k" in (out / "report.md").read_text()
+    assert "× 3 posterior draws of the twin's calibrated parameters" in (out / "report.md").read_text()
 
 
 @pytest.mark.parametrize("table, field", [

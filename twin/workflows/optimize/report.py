@@ -350,12 +350,15 @@ def summary_paragraph(spec, best, pp: dict, worst: dict, no_start: dict | None =
 
 
 def robust_words(spec) -> str:
-    """What a robust search's draws vary: '3 draws of `key` (...), each with posterior draw k of the twin'."""
-    text = f"{spec.draws} draws of " + ", ".join(f"`{f.key}` ({f.describe()})" for f in spec.uncertain)
+    """What a robust search's draws vary: '3 draws of `key` (...), draw k paired with posterior draw k'."""
+    twin = ""
     if spec.twin_draws:
-        text = (text + ", each with" if spec.uncertain else f"{spec.draws} draws of") + \
-            " the twin's calibrated parameters (posterior draw k of the file, paired with draw k)"
-    return text
+        from .robustness import _shown
+        twin = f"the twin's calibrated parameters (evenly spaced through `{_shown(spec.posterior_file)}`)"
+    if not spec.uncertain:
+        return f"{spec.draws} posterior draws of {twin}"
+    text = f"{spec.draws} draws of " + ", ".join(f"`{f.key}` ({f.describe()})" for f in spec.uncertain)
+    return text + (f", draw k paired with posterior draw k of {twin}" if twin else "")
 
 
 def _by(d: list[float]) -> str:
