@@ -90,6 +90,9 @@ def spec_text(spec_path: Path, tree: dict, sampler: str, seed: int, trials: int,
     tree.update(name=str(tree.get("name", spec_path.stem)), sampler=sampler, seed=seed, trials=trials, batch=batch,
                 base=str((spec_path.parent / tree["base"]).resolve()))
     tree["title"] = f"{tree.get('title', tree['name'])} ({sampler}, seed {seed})"
+    if "posterior_file" in tree.get("robust", {}):          # relative to the spec: made absolute, as base
+        tree["robust"] = {**tree["robust"],
+                          "posterior_file": str((spec_path.parent / tree["robust"]["posterior_file"]).resolve())}
 
     def val(v):
         if isinstance(v, dict):
