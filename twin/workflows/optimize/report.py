@@ -317,8 +317,8 @@ def summary_paragraph(spec, best, pp: dict, worst: dict, no_start: dict | None =
     o = pp[OPTIMUM]
     pts = [p for p in spec.points if p in o]
     text = ("**In short.** Set " + ", ".join(f"`{k}` = {_val(v)}" for k, v in best.params.items())
-            + f" at every point: the worst case over {', '.join(pts)} is {fmt(worst[OPTIMUM][0])} {unit} with the "
-            f"{_slowest(worst[OPTIMUM], ns.get(OPTIMUM))}.")
+            + f" at every point: the worst case over {', '.join(pts)} is {fmt(worst[OPTIMUM][0])} {unit} with "
+            + ("" if ns.get(OPTIMUM) else "the ") + f"{_slowest(worst[OPTIMUM], ns.get(OPTIMUM))}.")
     for name in ("BC", "synthesis"):
         if name not in pp:
             continue
@@ -334,8 +334,8 @@ def summary_paragraph(spec, best, pp: dict, worst: dict, no_start: dict | None =
         slower = [o[p][1] - r[p][1] for p in both if o[p][1] > r[p][1]]
         text += (f"; where it is slower, by up to {max(slower):.3f} s." if slower else ".")
         if name == "synthesis" and spec.t_start_max and (none or worst[name][1] > spec.t_start_max) and better != pts:
-            how = "it does not start at " + ", ".join(none) if none else f"its slowest start breaks the " \
-                f"{spec.t_start_max:g} s bound"
+            how = (f"it does not start at {', '.join(none)}" if none else
+                   f"its slowest start breaks the {spec.t_start_max:g} s bound")
             text += (f" The synthesis is the smoother at {len(pts) - len(better)} of {len(pts)} points, but {how}, "
                      "and no single setting within the bound matched it; an ECU map by point can (`--per-point`).")
     if spreads and OPTIMUM in spreads:

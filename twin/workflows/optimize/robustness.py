@@ -238,8 +238,8 @@ def no_start_text(s: SettingSpread) -> str:
 
 def risk_sentence(name: str, s: SettingSpread, bound: float | None, fmt, objective: str, unit: str = "") -> str:
     """The risks of one setting over the draws, in one sentence (for the "In short" paragraphs)."""
-    what = f"within {bound:g} s" if bound else "at all"
-    text = (f"Over the {s.n} robustness draws, every start of {name} happens {what} in {s.within(bound)} of "
+    what = f" within {bound:g} s" if bound else ""
+    text = (f"Over the {s.n} robustness draws, every start of {name} happens{what} in {s.within(bound)} of "
             f"{s.n} (probability {s.p_within(bound):.2f})")
     c = s.no_start_counts()
     if c:
