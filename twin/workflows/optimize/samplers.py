@@ -90,6 +90,9 @@ def spec_text(spec_path: Path, tree: dict, sampler: str, seed: int, trials: int,
     tree.update(name=str(tree.get("name", spec_path.stem)), sampler=sampler, seed=seed, trials=trials, batch=batch,
                 base=str((spec_path.parent / tree["base"]).resolve()))
     tree["title"] = f"{tree.get('title', tree['name'])} ({sampler}, seed {seed})"
+    if "posterior_file" in tree.get("robust", {}):          # relative to the spec: made absolute, as base
+        tree["robust"] = {**tree["robust"],
+                          "posterior_file": str((spec_path.parent / tree["robust"]["posterior_file"]).resolve())}
 
     def val(v):
         if isinstance(v, dict):
@@ -115,7 +118,7 @@ def run_all(spec_path, samplers, seeds, out, trials=96, batch=16, workers=None, 
     if not samplers or not seeds or min(seeds) < 0:
         raise HevtwinError("--samplers and --seeds: give at least one of each (seeds >= 0)")
     spec_path = Path(spec_path)
-    spec = load_spec(spec_path, overrides, trials, batch)      # a bad spec or option: one line, before any run
+    spec = load_spec(spec_path, overrides, trials, batch, with_robustness=False)   # one line, before any run
     out = outdir.claim(out, force, (RECORD, REPORT, FIGURE))
     records = json.loads((out / RECORD).read_text()) if (out / RECORD).is_file() else {}
     tree = search_tree(spec_path)                               # read once: every search gets the same spec
