@@ -32,9 +32,12 @@ def _evaluate(args):
     name, overrides = args
     from twin import api
     try:
-        m = api.run(api.load_scenario(BASE_SCENARIO, overrides)).metrics
+        res = api.run(api.load_scenario(BASE_SCENARIO, overrides))
+        m = res.metrics
         return name, {"j_max": m["j_max"], "t_start": m["t_start"], "status": m["status"],
-                      "engine_accel_at_ignition_rad_s2": m["engine_accel_at_ignition_rad_s2"]}
+                      "engine_accel_at_ignition_rad_s2": m["engine_accel_at_ignition_rad_s2"],
+                      "models": {"ring_demand_Nm": m["models"]["ring_demand_Nm"]},
+                      "charge_limit_used_kW": -float(res.ecu_log["P_charge_limit_W"][0]) / 1e3}
     except Exception as exc:  # a failed run is a bad point, not a crash
         return name, {"error": f"{type(exc).__name__}: {exc}"}
 

@@ -10,9 +10,13 @@ from twin.workflows.options import add_force_argument
 def cmd_validate(args) -> int:
     from twin.workflows.validate.validate import table, validate
     out = Path(args.out) if args.out else Path("results") / "validation"
-    checks = validate(out, quick=args.quick, update_reference=args.update_reference,
-                      log=lambda s: print(s, file=sys.stderr), force=args.force)
+    checks, edges = validate(out, quick=args.quick, update_reference=args.update_reference,
+                             log=lambda s: print(s, file=sys.stderr), force=args.force)
     print(table(checks))
+    for e in edges:
+        if e.flagged:
+            print(f"flag: {e.case} is {100 * e.distance:.1f} % from a no-start edge ({e.key} = {e.edge:.4g} "
+                  f"against its {e.value:.4g})")
     failed = sum(not c.passed for c in checks)
     print(f"{len(checks) - failed} passed, {failed} failed  (details: {out}/validation.md)")
     return 1 if failed else 0
