@@ -35,8 +35,9 @@ def run(scenario: Scenario | str | Path, overrides: dict[str, Any] | None = None
     p = parameters.build(sc)
     t = raw.series["t"]
     a_v = raw.series["a_vehicle"] * p.vehicle["wheel_radius_m"] / p.i0
+    v = raw.series["w_vehicle"] * p.vehicle["wheel_radius_m"] / p.i0 if sc["metrics.jerk_from"] == "speed" else None
     m, j = metrics.start_metrics(t, a_v, raw.stage_start_s, sc["metrics.jerk_filter_Hz"],
-                                 sc["metrics.window_after_ignition_s"])
+                                 sc["metrics.window_after_ignition_s"], v)
     m.update(status=raw.status, message=raw.message, sim_time_s=raw.sim_time_s, wall_s=raw.wall_s,
              real_time_factor=raw.sim_time_s / raw.wall_s if raw.wall_s > 0 else float("inf"),
              scenario_hash=requested_hash, models=raw.models, ignored_keys=raw.ignored_keys)

@@ -57,10 +57,21 @@ def _jerk(t: np.ndarray, a: np.ndarray, cutoff_Hz: float) -> tuple[np.ndarray, n
     return np.gradient(a_f, t), a_f
 
 
+def jerk_from_speed(t: np.ndarray, v: np.ndarray, cutoff_Hz: float) -> np.ndarray:
+    """The jerk as the second derivative of the vehicle speed [m/s³]: the speed low-passed (the same
+    zero-phase filter), then differentiated twice by central differences."""
+    dt = float(np.median(np.diff(t)))
+    v_f = lowpass(v, dt, cutoff_Hz)
+    return np.gradient(np.gradient(v_f, t), t)
+
+
 def start_metrics(t: np.ndarray, a_v: np.ndarray, stage_start_s: dict, cutoff_Hz: float,
-                  window_after_s: float) -> tuple[dict, np.ndarray]:
-    """Metrics dict and the jerk trace."""
+                  window_after_s: float, v: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
+    """Metrics dict and the jerk trace (``v`` given: the jerk from the speed, jerk_from_speed; the
+    comfort indexes stay on the acceleration)."""
     j, a_f = _jerk(t, a_v, cutoff_Hz)
+    if v is not None:
+        j = jerk_from_speed(t, v, cutoff_Hz)
     t_rel = stage_start_s.get(RELEASE)
     t0 = stage_start_s.get(CRANK)
     tf = stage_start_s.get(ECVT)

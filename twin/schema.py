@@ -142,4 +142,8 @@ SCHEMA: dict[str, Field] = {
     # zero-phase filter's start-up solve becomes singular
     "metrics.jerk_filter_Hz": F(30.0, float, 1.0, 1000.0, unit="Hz"),
     "metrics.window_after_ignition_s": F(0.3, float, 0.0, 100.0, unit="s"),
+    "metrics.jerk_from": F("acceleration", str, choices=("acceleration", "speed"),
+                           doc="the jerk as the derivative of the vehicle's acceleration (the solver's), or as "
+                               "the second derivative of its speed, as a test rig measures it (both through "
+                               "the same low-pass at metrics.jerk_filter_Hz)"),
 }

@@ -81,3 +81,15 @@ def test_limits_binding_spans_give_count_and_first_last_time():
     t = np.array([0.1, 0.2, 0.3, 0.4])
     mask = np.array([bit["mg2_envelope"], 0, bit["mg1_envelope"] | bit["mg2_envelope"], bit["mg1_envelope"]])
     assert metrics.limits_binding_spans(t, mask) == {"mg1_envelope": (2, 0.3, 0.4), "mg2_envelope": (2, 0.1, 0.3)}
+
+
+def test_the_jerk_from_the_speed_is_its_second_derivative():
+    from twin.metrics import jerk, jerk_from_speed
+    t = np.arange(0.0, 2.0, 5e-4)
+    w = 2 * np.pi * 3.0                                   # a 3 Hz shuffle, far below the 200 Hz filter
+    v = 5.0 + 0.1 * np.sin(w * t)
+    exact = -0.1 * w**2 * np.sin(w * t)                 # jerk = dv²/dt²
+    inner = slice(400, -400)                              # away from the filter's ends
+    assert np.allclose(jerk_from_speed(t, v, 200.0)[inner], exact[inner], rtol=0, atol=2e-3 * np.abs(exact).max())
+    a = 0.1 * w * np.cos(w * t)
+    assert np.allclose(jerk_from_speed(t, v, 200.0)[inner], jerk(t, a, 200.0)[inner], atol=2e-3 * np.abs(exact).max())

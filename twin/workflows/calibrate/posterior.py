@@ -44,6 +44,7 @@ from twin.errors import HevtwinError
 from .calibration import Objective, spec
 
 FAMILIES = ("j_max", "t_start")
+CHUNK = 16                      # design points evaluated (and logged) together
 SIGMA_RANGE = (0.01, 0.5)
 
 
@@ -109,7 +110,8 @@ def read_design(path: Path, prob: Problem) -> tuple[list[np.ndarray], list[dict]
 def evaluate(prob: Problem, us: list[np.ndarray], pool, log, design_path: Path) -> list[dict]:
     """The twin at every point (all target runs in one parallel batch), logged to design.jsonl."""
     obj = Objective(prob.names, prob.lo, prob.hi, prob.targets, pool, log, None, design_path)
-    obj.residual_many(us)
+    for k in range(0, len(us), CHUNK):          # logged chunk by chunk: an interruption loses one chunk
+        obj.residual_many(us[k:k + CHUNK])
     return [h["achieved"] for h in obj.history]
 
 
