@@ -129,3 +129,11 @@ def test_robust_cost():
     assert big == pytest.approx(2 * 0.1 * 5.0, rel=0.03) and big < 25.0
     with pytest.raises(Exception, match="loss"):
         calibration.robust_cost(r, "l3")
+
+
+def test_generated_sections_of_the_record_are_replaced_in_place_and_kept():
+    md = "# Calibration record\n\nfit text\n"
+    a = record.with_section(md, "cross-validation", "## CV\nold")
+    b = record.with_section(record.with_section(a, "posterior", "## P"), "cross-validation", "## CV\nnew")
+    assert "old" not in b and "new" in b and b.index("## CV") < b.index("## P") and b.startswith(md.rstrip())
+    assert set(record.sections(b)) == {"cross-validation", "posterior"}

@@ -134,16 +134,19 @@ def _log():
     return messages, logger
 
 
-def test_bad_parameter_fails_at_instantiation(fmu):
+def test_a_bad_parameter_is_refused_with_a_message(fmu):
+    """Refused when set (one Error line naming it), the run goes on with the kept value
+    (tests/workflows/test_fmu_status.py: every refusal, FMI 2.0 and 3.0)."""
     messages, logger = _log()
-    with pytest.raises(Exception, match="fmi2ExitInitializationMode failed"):
-        fmpy.simulate_fmu(fmu, stop_time=0.01, output_interval=5e-4, debug_logging=True,
+    r = fmpy.simulate_fmu(fmu, stop_time=0.01, output_interval=5e-4, debug_logging=True,
                           start_values={"engine.coolant_temp_C": 500.0}, logger=logger)
-    assert "engine.coolant_temp_C = 500 is out of range [-40, 130] °C" in messages, messages
+    assert r["time"][-1] == pytest.approx(0.01)
+    assert ("engine.coolant_temp_C = 500 is out of range [-40, 130] °C: refused, "
+            "engine.coolant_temp_C keeps 25") in messages, messages
 
 
 def test_bad_communication_step_fails_the_step_with_a_message(fmu):
-    """do_step returns failure (fmi2Discard: fmpy ends the run there), the reason in the log."""
+    """do_step is refused (fmi2Discard: fmpy ends the run there), the reason in the log."""
     messages, logger = _log()
     try:
         r = fmpy.simulate_fmu(fmu, stop_time=0.01, output_interval=3.75e-4, debug_logging=True, logger=logger)

@@ -20,6 +20,12 @@ def cmd_cv(args) -> int:
                      n_start=args.cv_starts, maxfev=args.cv_maxfev, fold_maxfev=args.cv_fold_maxfev)
     print(markdown(results), end="")
     print(f"written to {out / 'cv.md'} and {out / 'cv.json'}")
+    if not args.variant:                     # every variant: the record's cross-validation section
+        from twin.workflows.calibrate.cv import record_section
+        from twin.workflows.calibrate.record import write_section
+        where = write_section("cross-validation", record_section(results))
+        if where:
+            print(f"cross-validation table: {where}")
     return 0
 
 
@@ -42,6 +48,11 @@ def cmd_posterior(args) -> int:
           f"({rec['design_runs']} runs, {rec['wall_s']:.0f} s): acceptance {d['acceptance']:.2f}, "
           f"max R-hat {max(d['rhat']):.3f}, min ESS {min(d['ess']):.0f}")
     print(f"written to {out} and {POSTERIOR_FILE}")
+    from twin.workflows.calibrate.posterior import record_section
+    from twin.workflows.calibrate.record import write_section
+    where = write_section("posterior", record_section(rec, out))
+    if where:
+        print(f"posterior record: {where}")
     return 0
 
 
@@ -79,7 +90,12 @@ def cmd_calibrate(args) -> int:
         print(f"written to {CALIBRATION_FILE}")
         md = CALIBRATION_FILE.parents[2] / "docs" / "calibration.md"    # the checkout's record, not ./docs
         if md.parent.is_dir():
-            md.write_text(calibration_report(rec, out["values"], identifiability_markdown(rec)))
+            from twin.workflows.calibrate.record import sections, with_section
+            text = calibration_report(rec, out["values"], identifiability_markdown(rec))
+            old = sections(md.read_text()) if md.is_file() else {}
+            for name, block in old.items():      # the cross-validation and posterior sections stay
+                text = text.rstrip() + "\n\n" + block + "\n"
+            md.write_text(text)
             print(f"record and identifiability table: {md}")
     return 0
 

@@ -226,3 +226,15 @@ def run_cv(k: int, names: list[str] | None, out: Path, workers: int | None, log,
             outdir.write_text(out / "cv.json", json.dumps(done, indent=1, default=str) + "\n")
             outdir.write_text(out / "cv.md", markdown([done[v] for v in done]))
     return results
+
+
+def record_section(results: list[dict]) -> str:
+    """docs/calibration.md's cross-validation section: the method in two sentences and the tables."""
+    k = results[0]["k"] if results else 0
+    evals = sum(r["evaluations"] for r in results)
+    wall = sum(r["wall_s"] for r in results)
+    return ("## Cross-validation of the structural variants\n\n"
+            f"`hevtwin calibrate --cv {k}`: each variant (scenarios/calibration/variants.toml) fitted to all 24 "
+            f"numbers (training error), and each of {k} folds of the 13 cases left out, refitted on the rest and "
+            f"predicted (cross-validated error); {evals} evaluations, {wall / 60:.0f} min wall. Sorted by "
+            "cross-validated RMS error; a missing number (no start) counts as 100 %.\n\n" + markdown(results))

@@ -353,3 +353,25 @@ def corner_plot(path: Path, prob: Problem, flat: np.ndarray) -> None:
     outdir.savefig(fig, path, dpi=80)
     import matplotlib.pyplot as plt
     plt.close(fig)
+
+
+def record_section(rec: dict, out: Path) -> str:
+    """docs/calibration.md's posterior section: the sampler, runs, diagnostics, emulator error."""
+    d = rec["diagnostics"]
+    v = rec["emulator_validation"]
+    rms = sorted(v.items(), key=lambda kv: -kv[1]["rms_log"])
+    names = rec["parameters"] + ["sigma_j_max", "sigma_t_start"]
+    lines = ["## Posterior", "",
+             f"`hevtwin calibrate --posterior`: {rec['sampler']}; {rec['design_points']} design points "
+             f"({rec['design_runs']} runs, {rec['design_points_all_started']} with every case started), "
+             f"{rec['rounds']} rounds after the first, {rec['wall_s'] / 60:.0f} min wall. {d['walkers']} walkers x "
+             f"{d['steps']} steps ({d['burn_in']} burn-in), acceptance {d['acceptance']:.2f}. "
+             f"{rec['draws']} draws in scenarios/data/posterior.csv.", "",
+             "| parameter | autocorrelation time | effective samples | split R-hat |", "|---|---|---|---|"]
+    lines += [f"| `{n}` | {t:.0f} | {e:.0f} | {r:.3f} |" for n, t, e, r in
+              zip(names, d["autocorr_time"], d["ess"], d["rhat"])]
+    lines += ["", "The emulator's error on the last round's points, predicted without them (log units; a share "
+              "within two predicted standard deviations near 0.95 means its own uncertainty is honest):", "",
+              "| output | RMS error | mean predicted sd | within 2 sd |", "|---|---|---|---|"]
+    lines += [f"| {k} | {x['rms_log']:.3f} | {x['mean_sd_log']:.3f} | {x['within_2sd']:.2f} |" for k, x in rms]
+    return "\n".join(lines) + "\n"

@@ -103,3 +103,35 @@ def calibration_report(rec: dict, values: dict, ident_md: str) -> str:
               "range (forward differences at the fit): a column of zeros is a parameter no target pins; "
               "a row of zeros, a target no parameter moves.", "", ident_md]
     return "\n".join(lines) + "\n"
+
+
+#: docs/calibration.md: the checkout's record (written by the calibrate commands, not ./docs)
+RECORD_MD = Path(__file__).resolve().parents[3] / "docs" / "calibration.md"
+
+
+def _markers(name: str) -> tuple[str, str]:
+    return f"<!-- begin {name}: written by hevtwin calibrate -->", f"<!-- end {name} -->"
+
+
+def sections(md: str) -> dict[str, str]:
+    """The generated sections of a record ({name: the text between its markers, markers included})."""
+    import re
+    return {m.group(1): m.group(0) for m in re.finditer(
+        r"<!-- begin (\S+): written by hevtwin calibrate -->.*?<!-- end \1 -->", md, flags=re.S)}
+
+
+def with_section(md: str, name: str, body: str) -> str:
+    """``md`` with the generated section ``name`` replaced by ``body`` (appended if new)."""
+    begin, end = _markers(name)
+    block = f"{begin}\n{body.rstrip()}\n{end}"
+    old = sections(md).get(name)
+    return md.replace(old, block) if old else md.rstrip() + "\n\n" + block + "\n"
+
+
+def write_section(name: str, body: str, path: Path = RECORD_MD) -> Path | None:
+    """Write one generated section into the checkout's docs/calibration.md (None: no docs folder)."""
+    if not path.parent.is_dir():
+        return None
+    md = path.read_text() if path.is_file() else "# Calibration record\n"
+    path.write_text(with_section(md, name, body))
+    return path

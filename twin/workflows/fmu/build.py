@@ -13,7 +13,7 @@ from twin.scenario import Scenario
 SCRIPT = '''"""hevtwin FMU (FMI 2.0 co-simulation): needs Python with hevtwin installed."""
 from twin.workflows.fmu.slave import HevTwinSlave, hold_module_dict
 
-hold_module_dict(globals())
+hold_module_dict(globals())     # pythonfmu 0.7 releases this dict once per instantiation (native.py)
 
 
 class HevTwin(HevTwinSlave):

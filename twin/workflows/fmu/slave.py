@@ -9,24 +9,26 @@ one communication step (a whole multiple of ``solver.step_s``) on the same assem
 
 Run length: the parameter ``simulation.end_time_s`` (pythonfmu does not pass the importer's stop
 time on); ``simulation.after_ignition_s`` is raised to it, so the run does not end by itself after
-the start. A do_step beyond it fails.
+the start. A do_step beyond it is refused.
 
 Jerk output (causal, real-time): the backward difference of the vehicle acceleration at the
 communication rate, through a first-order low-pass at ``metrics.jerk_filter_Hz``
 (tau = 1/(2 pi f_c), discretised exactly: j += (1 - exp(-dt/tau)) (dj - j)). It lags the
 offline zero-phase jerk of ``hevtwin run`` (``metrics.jerk``) by about tau.
 
-Errors in the model (ScenarioError, SimulationError: divergence, a component refusing its
-inputs; also a communication step that is not a whole multiple of ``solver.step_s``) make the
-call fail with their one-line message in the FMU's log (status error), never a hang.
+Bad calls and bad values (docs/fmu.md#inputs-statuses-and-messages): a value out of its range, a
+late parameter, a bad ``do_step`` are refused with one log line at Error status naming what was
+wrong, and the instance carries on where it was. Only a model failure in a step (divergence, a
+component refusing its inputs) leaves it failed, until a setFMUstate. No Python exception ever
+reaches pythonfmu's wrapper (native.py says why).
 
 The importer needs Python with hevtwin (and pythonfmu) importable: this module is imported from
 the installed package by the FMU's script.
 """
 from __future__ import annotations
 
+import json
 import math
-import sys
 from pathlib import Path
 
 from xml.etree.ElementTree import Element, SubElement
@@ -36,19 +38,12 @@ from pythonfmu.enums import Fmi2Status
 
 from twin.errors import HevtwinError, ScenarioError
 from twin.operating_point import condition_point
-from twin.scenario import SCHEMA, Scenario
+from twin.scenario import SCHEMA, Scenario, validate_key
+
+from . import native
+from .native import hold_module_dict  # noqa: F401  (the FMU's script imports it from here)
 
 SCENARIO_RESOURCE = "scenario.toml"
-_HELD: list = []
-
-
-def hold_module_dict(namespace: dict) -> None:
-    """pythonfmu 0.7's findClass (the binary's instantiate) releases one reference to the script
-    module's dict that it only borrowed, once per instantiation: without a spare reference the
-    dict is freed at the first instance and the next instance in the same process fails ("module
-    has no attribute 'HevTwin'") or worse. The script holds one at import, each instance one more
-    for the next."""
-    _HELD.append(namespace)
 DESCRIPTION = ("hevtwin: engine start (EV -> ECVT) of a compound power-split hybrid, Exudyn multibody "
                "model, FMI 2.0 co-simulation. Needs the importing process to run Python with hevtwin "
                "installed (pip install 'hevtwin[fmu]'); the resolved scenario is resources/scenario.toml.")
@@ -71,6 +66,9 @@ PARAMETER_KEYS = (
 ZERO_IS_ABSENT = ("battery.charge_limit_kW", "battery.discharge_limit_kW", "control.torque_rate_limit_Nm_s")
 #: optional operating-point keys: start at the point's resolved value, override when changed
 RESOLVED_START = ("operating_point.speed_km_h", "operating_point.ring_torque_Nm")
+#: real inputs -> the schema key whose range they keep (a limit of 0 also: the parameter or the map)
+INPUT_RANGE = {"ring_demand": "operating_point.ring_torque_Nm",
+               "charge_limit": "battery.charge_limit_kW", "discharge_limit": "battery.discharge_limit_kW"}
 
 #: outputs: name -> (unit, description, key of Simulation.outputs() or a callable of it)
 OUTPUTS = {
@@ -94,6 +92,19 @@ def fmi_unit(unit: str) -> str:
     return UNIT.get(unit, unit)
 
 
+def input_range(name: str) -> tuple[float, float, str]:
+    f = SCHEMA[INPUT_RANGE[name]]
+    return f.lo, f.hi, f.unit
+
+
+def one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+def _text(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else repr(v)
+
+
 class UnitReal(Real):
     """pythonfmu's Real with a ``unit`` attribute (pythonfmu 0.7 has none)."""
 
@@ -109,17 +120,25 @@ class UnitReal(Real):
 
 
 class Fmi2Types:
-    """The FMI 2.0 variable kinds (pythonfmu) the slave registers its variables with."""
+    """The FMI 2.0 variable kinds and statuses (pythonfmu) the slave works with."""
     IN, OUT, PARAM = Fmi2Causality.input, Fmi2Causality.output, Fmi2Causality.parameter
     DISCRETE, FIXED = Fmi2Variability.discrete, Fmi2Variability.fixed
-    ERROR = Fmi2Status.error
+    OK, DISCARD, ERROR = Fmi2Status.ok, Fmi2Status.discard, Fmi2Status.error
     DefaultExperiment = DefaultExperiment
+    #: the calls pythonfmu 0.7's wrapper makes -> what each returns if it fails (native.guard)
+    GETTERS = {"get_real": math.nan, "get_integer": 0, "get_boolean": False, "get_string": ""}
+    SETTERS = ("set_real", "set_integer", "set_boolean", "set_string")
 
     @staticmethod
     def real(name, unit="", **kw):
         return UnitReal(name, unit=unit, **kw)
 
     boolean, integer, string = staticmethod(Boolean), staticmethod(Integer), staticmethod(String)
+
+    @staticmethod
+    def step_result(status):
+        """do_step's answer: pythonfmu 0.7 takes a bool (False is fmi2Discard, whatever the status)."""
+        return status == Fmi2Status.ok
 
 
 class HevTwinCore:
@@ -132,11 +151,14 @@ class HevTwinCore:
     T: type                     # the FMI version's variable kinds (Fmi2Types, slave3.Fmi3Types)
 
     def __init__(self, **kwargs):
+        native.keep_thread_state()
         super().__init__(**kwargs)
         self.modelName = "HevTwin"
         resources = Path(kwargs.get("resources") or ".")
+        native.release_at_exit(resources)
         self.base = Scenario.from_file(resources / SCENARIO_RESOURCE)
         self.sim = None
+        self.initialised = False
         self.failed: str | None = None
         self.t_offset = 0.0
         self.y: dict = {}
@@ -155,13 +177,15 @@ class HevTwinCore:
                        "charge_limit": 0.0, "discharge_limit": 0.0}
         self._applied = dict(self.inputs)
         T = self.T
-        self._register_input(T.real("ring_demand", unit="N.m", start=ring0, causality=T.IN,
-                                      description="ring drive torque demand (> 0 drives), from the next ECU sample"))
+        lo, hi, _ = input_range("ring_demand")
+        self._register_input(T.real("ring_demand", unit="N.m", start=ring0, causality=T.IN, description=(
+            f"ring drive torque demand (> 0 drives), from the next ECU sample; {lo:g} to {hi:g} N.m")))
         self._register_input(T.boolean("engine_start_request", start=False, causality=T.IN, variability=T.DISCRETE,
-                                     description="true: start the engine (the built-in sequence runs from then)"))
+                                       description="true: start the engine (the built-in sequence runs from then)"))
         for side in ("charge", "discharge"):
-            self._register_input(T.real(f"{side}_limit", unit="kW", start=0.0, causality=T.IN,
-                                          description=f"battery {side} power limit (0: the parameter / battery map)"))
+            lo, hi, _ = input_range(f"{side}_limit")
+            self._register_input(T.real(f"{side}_limit", unit="kW", start=0.0, causality=T.IN, description=(
+                f"battery {side} power limit, up to {hi:g} kW (0: the parameter / battery map)")))
         for name, (unit, doc, key) in OUTPUTS.items():
             self._register_output(T.real(name, unit=unit, description=doc, causality=T.OUT), key)
         self._register_output(T.real("jerk", unit="m/s3", causality=T.OUT, description=(
@@ -203,15 +227,31 @@ class HevTwinCore:
         self.register_variable(var, nested=False)
 
     def _set_param(self, key: str, value) -> None:
-        if self.sim is not None:
-            raise ScenarioError(f"{key}: a parameter, fixed after initialisation")
+        """A parameter, checked against the schema now; a bad or late one is refused (Error line)."""
+        keeps = f"{key} keeps {_text(self.params[key])}"
+        if self.initialised:
+            return self._error(f"{key} = {_text(value)} refused: a parameter is fixed after initialisation "
+                               f"(set it before ExitInitializationMode); {keeps}")
+        try:
+            validate_key(key, "none" if key in ZERO_IS_ABSENT and value == 0 else value)
+        except ScenarioError as exc:
+            return self._error(f"{one_line(exc)}: refused, {keeps}")
         self.params[key] = value
 
     def _register_input(self, var) -> None:
         name = var.name
         var.getter = lambda: self.inputs[name]
-        var.setter = lambda v: self.inputs.__setitem__(name, v)
+        var.setter = lambda v: self._set_input(name, v)
         self.register_variable(var, nested=False)
+
+    def _set_input(self, name: str, value) -> None:
+        """An input, checked against its range; a bad one is refused (Error line), the old one kept."""
+        if name in INPUT_RANGE:
+            lo, hi, unit = input_range(name)
+            if not (isinstance(value, (int, float)) and lo <= value <= hi):      # NaN fails too
+                return self._error(f"{name} = {_text(value)} refused: not within [{lo:g}, {hi:g}] {unit}; "
+                                   f"it keeps {_text(self.inputs[name])}")
+        self.inputs[name] = value
 
     def _register_output(self, var, key) -> None:
         var.getter = key if callable(key) else (lambda: float(self.y.get(key, 0.0)))
@@ -222,11 +262,16 @@ class HevTwinCore:
         self.t_offset = float(start_time or 0.0)
 
     def exit_initialization_mode(self):
+        """Build the run. A failure here (a combination of parameters the scenario refuses) can
+        only be logged - pythonfmu's wrapper returns OK or Fatal from this call - so it leaves the
+        instance failed, and every do_step says why."""
+        self.initialised = True
         try:
             self._build()
-        except HevtwinError as exc:
-            self._error(str(exc))
-            raise
+        except Exception as exc:        # noqa: BLE001 - nothing may reach the wrapper (native.py)
+            kind = "" if isinstance(exc, HevtwinError) else f"internal error: {type(exc).__name__}: "
+            self.failed = f"the FMU did not initialise: {kind}{one_line(exc)}"
+            self._error(self.failed)
 
     def _build(self) -> None:
         from twin.simulate import Simulation
@@ -236,7 +281,7 @@ class HevTwinCore:
                                                     or value == self.base[key]):
                 continue
             if key in ZERO_IS_ABSENT and value == 0:
-                value = None
+                value = "none"
             overrides[key] = value
         sc = self.base.with_overrides(overrides)
         sc = sc.with_overrides({"simulation.after_ignition_s": sc["simulation.end_time_s"]})
@@ -250,34 +295,55 @@ class HevTwinCore:
         self._read()
 
     def do_step(self, current_time, step_size):
-        if self.failed:
-            self._error(f"the model failed earlier: {self.failed}")
-            return False
-        try:
-            self._step(current_time - self.t_offset, step_size)
-            return True
-        except HevtwinError as exc:
-            self.failed = " ".join(str(exc).split())
-        except Exception as exc:        # a bug: still a failed step with one line, not a crash
-            self.failed = f"internal error: {type(exc).__name__}: {' '.join(str(exc).split())}"
-        self._error(self.failed)
-        if self.sim is not None:
-            self.sim.close()
-        return False
+        return self.T.step_result(self._do_step(current_time, step_size))
 
-    def _step(self, t: float, dt: float) -> None:
+    def _do_step(self, current_time: float, dt: float):
+        """One communication step -> its status. A refused step changes nothing."""
+        T = self.T
+        if self.failed:
+            return self._refuse(T.ERROR, f"doStep at t = {current_time:g} s refused: {self.failed}")
+        refused = self._check_step(current_time, dt)
+        if refused:
+            return self._refuse(*refused)
         sim = self.sim
+        try:
+            self._apply_inputs()
+            sim.advance_to(sim.time_s + round(dt / sim.h) * sim.h)
+            self._read(dt)
+            return T.OK
+        except Exception as exc:        # noqa: BLE001 - a model failure, or a bug: one line, not a crash
+            kind = "" if isinstance(exc, HevtwinError) else f"internal error: {type(exc).__name__}: "
+            self.failed = (f"the model failed in the step from t = {current_time:g} s: {kind}{one_line(exc)} "
+                           "(a setFMUstate to an earlier state continues)")
+        sim.close()
+        return self._refuse(T.ERROR, self.failed)
+
+    def _check_step(self, current_time: float, dt: float):
+        """(status, message) when do_step(current_time, dt) cannot be taken, else None."""
+        T, sim = self.T, self.sim
         if sim is None:
-            raise ScenarioError("do_step before the FMU was initialised")
-        h = sim.h
+            return T.ERROR, "doStep before ExitInitializationMode"
+        if not (math.isfinite(current_time) and math.isfinite(dt)):
+            return T.ERROR, f"doStep(t = {current_time:g} s, step {dt:g} s): not a finite number"
+        if dt < 0:
+            return T.ERROR, f"communication step {dt:g} s is negative"
+        if dt == 0:
+            return T.ERROR, "communication step is zero (it must be a whole multiple of solver.step_s)"
+        h, now = sim.h, self.t_offset + sim.time_s
+        if abs(current_time - now) > 0.5 * h:
+            return T.ERROR, (f"doStep at t = {current_time:g} s, but the FMU is at t = {now:g} s "
+                             "(the end of its last step)")
         n = dt / h
         if n < 1 - 1e-9 or abs(n - round(n)) > 1e-6 * n:
-            raise ScenarioError(f"communication step {dt:g} s is not a whole multiple of solver.step_s = {h:g} s")
-        if abs(t - sim.time_s) > 0.5 * h:
-            raise ScenarioError(f"do_step at t = {t:g} s but the model is at {sim.time_s:g} s")
-        self._apply_inputs()
-        sim.advance_to(sim.time_s + round(n) * h)
-        self._read(dt)
+            return T.DISCARD, f"communication step {dt:g} s is not a whole multiple of solver.step_s = {h:g} s"
+        if sim.time_s + round(n) * h > sim.end_cap + 0.5 * h:
+            return T.DISCARD, (f"doStep to t = {current_time + dt:g} s is beyond the FMU's horizon, "
+                               f"simulation.end_time_s = {self.t_offset + sim.end_cap:g} s")
+        return None
+
+    def _refuse(self, status, message: str):
+        self.log(message, status)
+        return status
 
     def _apply_inputs(self) -> None:
         sim, u, done = self.sim, self.inputs, self._applied
@@ -313,6 +379,8 @@ class HevTwinCore:
         """Back to a state of _get_fmu_state: the run rebuilt and replayed to its step."""
         from twin.checkpoint import Checkpoint
         from twin.simulate import Simulation
+        if "invalid" in state:
+            return self._error(f"setFMUstate refused: {state['invalid']}")
         cp = state.get("checkpoint")
         if cp is not None:
             cp = Checkpoint.from_bytes(cp.encode())
@@ -329,6 +397,19 @@ class HevTwinCore:
         self.jerk, self._a_prev, self.failed = state["jerk"], state["a_prev"], state["failed"]
         self.params = dict(state["params"])
 
+    @staticmethod
+    @native.guard_static(lambda state: b'{"invalid": "the state could not be serialised"}')
+    def _fmu_state_to_bytes(state: dict) -> bytes:
+        return json.dumps(state).encode()
+
+    @staticmethod
+    @native.guard_static(lambda blob: {"invalid": "the serialised state is not one of this FMU's"})
+    def _fmu_state_from_bytes(blob: bytes) -> dict:
+        state = json.loads(bytes(blob).decode())
+        if not isinstance(state, dict) or not {"inputs", "applied", "params"} <= set(state):
+            raise ScenarioError("not a state of this FMU")
+        return state
+
     def terminate(self):
         if self.sim is not None:
             self.sim.close()
@@ -337,14 +418,28 @@ class HevTwinCore:
         self.log(message, self.T.ERROR)
 
 
+def guard_calls(cls):
+    """Guard every method of ``cls`` that pythonfmu's wrapper calls (native.guard): a failure
+    logs one Error line and answers harmlessly."""
+    T = cls.T
+    nothing = lambda self, *args: None                                                    # noqa: E731
+    calls = {name: nothing for name in ("setup_experiment", "enter_initialization_mode",
+                                         "exit_initialization_mode", "terminate") + T.SETTERS}
+    calls.update({name: (lambda value: lambda self, vrs: [value] * len(vrs))(value)
+                  for name, value in T.GETTERS.items()})
+    calls["do_step"] = lambda self, *args: T.step_result(T.ERROR)
+    calls["_get_fmu_state"] = lambda self: {"invalid": "getFMUstate failed"}
+    calls["_set_fmu_state"] = nothing
+    for name, default in calls.items():
+        setattr(cls, name, native.guard(default)(getattr(cls, name)))
+    return cls
+
+
+@guard_calls
 class HevTwinSlave(HevTwinCore, Fmi2Slave):
     """hevtwin as an FMI 2.0 co-simulation slave (subclassed, empty, in the FMU's script)."""
 
     T = Fmi2Types
-
-    def __init__(self, **kwargs):
-        hold_module_dict(vars(sys.modules[type(self).__module__]))     # for the next instance
-        super().__init__(**kwargs)
 
     def to_xml(self, model_options=None):
         root = super().to_xml(model_options or {})
