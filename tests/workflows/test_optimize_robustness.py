@@ -22,6 +22,8 @@ from twin.workflows.optimize.optimize import load_spec, run_optimize
 from twin.workflows.runs.standins import bowl, value
 from twin.workflows.runs.table import read_table
 
+from synthetic_posterior import write as posterior_file
+
 ROOT = Path(__file__).resolve().parents[2]
 BASE = json.dumps(str(ROOT / "scenarios" / "baseline.toml"))
 FLAKY = f"{__name__}:flaky"
@@ -40,18 +42,6 @@ def flaky(tree: dict) -> dict:
             point == "A" and stop is not None and float(stop) > STOP_MAX):
         r.update(status="not_started", t_start=None)
     return r
-
-
-def posterior_file(path: Path, n: int = 8, spread: float = 0.05) -> Path:
-    """A posterior file of n draws around the fit in use (as tests/workflows/test_run_posterior.py)."""
-    params = calibration_spec()["parameters"]
-    rng = np.random.default_rng(0)
-    lines = ["# Posterior draws (a test's)", ",".join([*params, "sigma_j_max", "sigma_t_start"])]
-    for _ in range(n):
-        vals = [min(p["hi"], max(p["lo"], p["value"] * (1 + spread * rng.standard_normal()))) for p in params.values()]
-        lines.append(",".join(repr(float(v)) for v in [*vals, 0.1, 0.05]))
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 SPEC = f"""

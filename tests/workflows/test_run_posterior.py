@@ -12,21 +12,11 @@ from twin.bands import band, bands
 from twin.calibrated import posterior_draws, spec
 from twin.workflows.cli import main
 
+from synthetic_posterior import write as _posterior
+
 ROOT = Path(__file__).resolve().parents[2]
 BASELINE = str(ROOT / "scenarios" / "baseline.toml")
 SHORT = ["--set", 'engine.model="mean"']
-
-
-def _posterior(path: Path, n: int, spread: float, seed: int = 0) -> Path:
-    """A posterior file of n draws around the fit in use (the calibration's declared parameters)."""
-    params = spec()["parameters"]
-    rng = np.random.default_rng(seed)
-    lines = ["# Posterior draws (a test's)", ",".join([*params, "sigma_j_max", "sigma_t_start"])]
-    for _ in range(n):
-        vals = [min(p["hi"], max(p["lo"], p["value"] * (1 + spread * rng.standard_normal()))) for p in params.values()]
-        lines.append(",".join(repr(float(v)) for v in [*vals, 0.1, 0.05]))
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def test_bands_are_quantiles_and_never_hide_a_start_that_did_not_happen():

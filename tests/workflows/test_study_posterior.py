@@ -24,6 +24,12 @@ from twin.workflows.study.figures import BAND, PREDICTIVE, RELEASED
 from twin.workflows.study.report import write_report
 from twin.workflows.study.study import expand, load_study, run_study
 
+from synthetic_posterior import SIGMA_J, write
+
+
+def _posterior(path: Path, n: int = 6, spread: float = 0.03, seed: int = 0) -> Path:
+    return write(path, n, spread, seed)
+
 ROOT = Path(__file__).resolve().parents[2]
 BASE = json.dumps(str(ROOT / "scenarios" / "baseline.toml"))
 FACTOR = "battery.charge_limit_kW"
@@ -37,19 +43,6 @@ base = {BASE}
 [sweep]
 "{FACTOR}" = [5, 25, 45]
 """
-SIGMA_J = 0.1
-
-
-def _posterior(path: Path, n: int = 6, spread: float = 0.03, seed: int = 0) -> Path:
-    """A posterior file of n draws around the fit in use, sigma_j_max = 0.1, sigma_t_start = 0.05."""
-    params = spec()["parameters"]
-    rng = np.random.default_rng(seed)
-    lines = ["# Posterior draws (a test's)", ",".join([*params, "sigma_j_max", "sigma_t_start"])]
-    for _ in range(n):
-        vals = [min(p["hi"], max(p["lo"], p["value"] * (1 + spread * rng.standard_normal()))) for p in params.values()]
-        lines.append(",".join(repr(float(v)) for v in [*vals, SIGMA_J, 0.05]))
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def _write(tmp: Path, text: str, name: str = "tiny.toml") -> Path:
