@@ -11,7 +11,7 @@ from twin import api
 ROOT = Path(__file__).resolve().parents[2]
 STUDIES = ROOT / "scenarios" / "studies"
 
-#: starts the twin does not make yet, with the reason (docs/diagnosis.md, seventh pass); strict:
+#: starts the twin does not make yet, with the reason (docs/diagnosis.md, §4); strict:
 #: the day one of them starts, the test says so
 KNOWN_MISSES = {
     ("motors.mg1_torque_ratio", 0.5): "MG1 at 48 N·m: the crank bounces in the damper's end stop below "

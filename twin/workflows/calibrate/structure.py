@@ -4,7 +4,7 @@ from the baseline, the study's beside the twin's.
     python -m twin.workflows.calibrate.structure [--set key=value]... [--workers N]
 
 A level error moves the baseline and the case alike and cancels in the ratio, so this separates
-what a refit of levels can fix from what it cannot (docs/diagnosis.md, eleventh pass). ``--set``
+what a refit of levels can fix from what it cannot (docs/diagnosis.md, §3). ``--set``
 applies an override to every run, baseline included, to try a hypothesis before a refit; the
 scenario's overrides of each case still apply on top. ``hevtwin validate`` writes the same table
 for the fit in use.

@@ -1,6 +1,6 @@
 """How the start time depends on MG1's charge allowance: t_start against a fixed charge limit, and
 against the battery temperature through the map's plating-limited charge current, in one figure
-for docs/diagnosis.md (ninth pass).
+for docs/diagnosis.md (§2, the charge-limited cranks).
 
     python -m twin.workflows.figures.charge_cliff [OUT.png]
 
