@@ -100,9 +100,9 @@ def printed(argv: tuple, label: str, index: int) -> Value:
     ``label`` (the command run once in-process, its --out in a temporary folder)."""
     def get(out: str):
         for ln in out.splitlines():
-            if " ".join(ln.split()).startswith(label + " "):
-                nums = re.findall(r"[-+]?\d+(?:\.\d+)?", ln[ln.index(label.split()[-1]) + len(label.split()[-1]):])
-                return float(nums[index])
+            text = " ".join(ln.split())
+            if text.startswith(label + " "):
+                return float(re.findall(r"[-+]?\d+(?:\.\d+)?", text[len(label):])[index])
         return None
     return Value(f"number {index} of the line {label!r} that `hevtwin {' '.join(argv)}` prints", get,
                  argv=tuple(argv))
@@ -212,10 +212,35 @@ def within(errors, pct):
     return sum(abs(e) <= pct for e in errors.values())
 
 
+# --- errors against hevtwin tune's reference -------------------------------------------------
+
+def reference(over: dict | None = None) -> Run:
+    """The fine reference run of `hevtwin tune` (RK44 at 1e-5 s, the scenario's sample times)."""
+    from twin import api
+    from twin.workflows.tune.ladder import base_setting, reference_setting
+    sc = api.load_scenario(ROOT / BASE, over or {})
+    return run({**(over or {}), **reference_setting(base_setting(sc)).run_overrides()})
+
+
+def err(kind: str, over: dict | None = None) -> Value:
+    """A run's error against tune's reference, as tune prints it: ``j_max`` (relative), ``jerk``,
+    ``speed`` (relative traces) in %, ``t_start`` in ms."""
+    from twin.workflows.tune.measures import compare
+
+    def get(res):
+        ref, cand = ({"metrics": r.metrics, "series": r.series} for r in res)
+        e = compare(ref, cand)[0][kind]
+        return 1e3 * e if kind == "t_start" else 100.0 * e
+    r = run(over)
+    return Value(f"the {kind} error of `{r}` against tune's reference", get, (reference(over), r))
+
+
 # --- runs used by several quotes ----------------------------------------------------------------
 
 HOT = {"engine.coolant_temp_C": 85.0}
 MEAN = {"engine.model": "mean"}
+COARSE = {"solver.step_s": 1e-3, "output.sample_time_s": 1e-3}
+MODES = ("modes", "scenarios/baseline.toml")
 COMPARE = ("compare", "scenarios/traces/engine_start.mf4", "--channels", "scenarios/traces/channels.toml")
 
 
@@ -306,20 +331,35 @@ QUOTES: list[Quote] = [
       rec("the number of targets", lambda: len(target_runs()))),
 
     # docs/performance.md: the accuracy table's indexes (its timings are the benchmark's)
-    q("docs/performance.md", "| crank-angle engine, default | 5e-4 | {n} ({n}–{n}) | {n} | {n} | {n} |",
-      *[TIMING] * 4, m("j_max"), m("t_start")),
-    q("docs/performance.md", "| crank-angle engine, h = 1e-3, 1 ms output | 1e-3 | {n} ({n}–{n}) | {n} | {n} | {n} |",
-      *[TIMING] * 4,
-      m("j_max", {"solver.step_s": 1e-3, "output.sample_time_s": 1e-3}),
-      m("t_start", {"solver.step_s": 1e-3, "output.sample_time_s": 1e-3})),
+    q("docs/performance.md", "| crank-angle engine, default | 5e-4 | {n} ({n}–{n}) | {n} | {n} | {n} | {n} % | {n} % | {n} % | {n} | yes |",
+      *[TIMING] * 4, m("j_max"), m("t_start"), *[err(k) for k in ("j_max", "jerk", "speed", "t_start")]),
+    q("docs/performance.md", "| crank-angle engine, h = 1e-3, 1 ms output | 1e-3 | {n} ({n}–{n}) | {n} | {n} | {n} | {n} % | {n} % | {n} % | {n} | yes |",
+      *[TIMING] * 4, m("j_max", COARSE), m("t_start", COARSE), *[err(k, COARSE) for k in ("j_max", "jerk", "speed", "t_start")]),
     q("docs/performance.md", "| mean-value engine, default | 5e-4 | {n} ({n}–{n}) | {n} | {n} | {n} |",
-      *[TIMING] * 4, m("j_max", MEAN), m("t_start", MEAN)),
+      *[TIMING] * 4, m("j_max", MEAN), m("t_start", MEAN)),      # its errors: the mean reference takes ~10 s
+
+    # docs/tune.md: the crank-angle default against the reference (the rest of the ladder is tune's)
+    q("docs/tune.md", "Crank-angle engine: at the default, j_max is {n} % off, the jerk trace {n} %, the engine speed {n} % and t_start exact",
+      err("j_max"), err("jerk"), err("speed")),
 
     # docs/fmu.md: the mean engine, as the doc says
     q("docs/fmu.md", "t_start is {n} s in both, and j_max from the FMU's `a_vehicle` through `twin.metrics` is {n} m/s³",
       m("t_start", MEAN), m("j_max", MEAN)),
 
-    # docs/modes.md
+    # docs/modes.md: hevtwin modes' output at the baseline, and the runs
+    *[q("docs/modes.md", f"| {row} | {{n}} ({{n}}), {{n}} ({{n}}){', {n} ({n})' if k == 0 else ''} |",
+        *[printed(MODES, label, i) for i in range(6 if k == 0 else 4)])
+      for k, (row, label) in enumerate((("EV drive, B1 locked", "EV drive (B1 locked)"),
+                                        ("after the release", "after the B1 release (washers stuck)"),
+                                        ("cranking, damper stage 1", "cranking, damper stage 1"),
+                                        ("cranking, damper stage 2", "cranking, damper stage 2")))],
+    q("docs/modes.md", "the 2nd order of the second-stage damper mode ({n} rpm) at {n} s, in {n} ms",
+      *[printed(MODES, "order 2 crosses 10.0 Hz (damper stage 2) at", i) for i in (0, 1, 2)]),
+    q("docs/modes.md", "the 4th order of the 26–27 Hz modes at {n}–{n} s",
+      printed(MODES, "order 4 crosses 25.6 Hz (damper stage 1) at", 1),
+      printed(MODES, "order 4 crosses 27.5 Hz (damper stage 2) at", 1)),
+    q("docs/modes.md", "The crank's own mode is the engine on the damper: {n} Hz in the first stage, {n} Hz in the second",
+      printed(MODES, "cranking, damper stage 1", 0), printed(MODES, "cranking, damper stage 2", 0)),
     q("docs/modes.md", "The run's j_max follows at {n} s", m("j_max_at")),
     q("docs/modes.md", "A's j_max ({n} m/s³) comes at {n} s",
       m("j_max", {"operating_point.name": "A"}), m("j_max_at", {"operating_point.name": "A"})),
