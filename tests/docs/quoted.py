@@ -182,6 +182,37 @@ def worst(report: str, column: str) -> float:
     return max(float(r[column]) for r in table(f"{report}/points.csv"))
 
 
+def report_number(path: str, pattern: str, index: int = 0) -> float:
+    """A number a generated report states (its ``index``-th group of ``pattern``)."""
+    m = re.search(pattern, (ROOT / path).read_text())
+    assert m, f"{path} no longer says {pattern!r}"
+    return float(m.groups()[index])
+
+
+SENS_CI = r"known to ± ([\d.]+) \(j_max\), ([\d.]+) \(t_start\), ([\d.]+) \(a_w_rms\), ([\d.]+) \(vdv\)"
+
+BI = "BCDEFGHI"
+
+
+def column(csv_path: str, col: str, points: str = BI) -> list[float]:
+    """A column of a per-point table at the given points (not its "worst" row)."""
+    return [float(r[col]) for r in table(csv_path) if r["point"] in points]
+
+
+def span(csv_path: str, col: str, points: str = BI) -> tuple[Value, Value]:
+    """The least and the largest value of a column over points: two quoted numbers."""
+    return (rec(f"least {col} at {points} ({csv_path})", lambda: min(column(csv_path, col, points))),
+            rec(f"largest {col} at {points} ({csv_path})", lambda: max(column(csv_path, col, points))))
+
+
+def smoother(csv_path: str, col: str, than: str, points: str = BI) -> tuple[Value, Value]:
+    """How much smoother col is than `than` at the points, in %: the least and the largest."""
+    def pcts():
+        return [100.0 * (1.0 - a / b) for a, b in zip(column(csv_path, col, points), column(csv_path, than, points))]
+    return (rec(f"least gain of {col} over {than}", lambda: min(pcts())),
+            rec(f"largest gain of {col} over {than}", lambda: max(pcts())))
+
+
 # --- the calibration targets, fresh ---------------------------------------------------------
 
 def target_runs() -> list[tuple[str, str, float, Run]]:
@@ -330,6 +361,16 @@ QUOTES: list[Quote] = [
     q("docs/validate.md", "the {n} calibration targets (within 10 %, goal 5 %)",
       rec("the number of targets", lambda: len(target_runs()))),
 
+    # docs/sensitivity.md: the shipped report's run counts and confidence
+    q("docs/sensitivity.md", "| Morris 160, N = 2048 ({n} runs, 51.6 min) | {n}, {n}, {n}, {n} | — |",
+      rec("runs of study_factors.toml", lambda: sensitivity_size()[1]),
+      *[rec(f"the report's top-three S_T CI {k}", lambda k=k: report_number("docs/sensitivity/report.md", SENS_CI, k))
+        for k in range(4)]),
+    q("docs/sensitivity.md", "Morris 160 trajectories ({n} runs) and Sobol' N = 2048 ({n} runs), {n} runs",
+      rec("Morris runs", lambda: report_number("docs/sensitivity/report.md", r"morris: (\d+) runs")),
+      rec("Sobol' runs", lambda: report_number("docs/sensitivity/report.md", r"sobol: (\d+) runs")),
+      rec("runs of study_factors.toml", lambda: sensitivity_size()[1])),
+
     # docs/performance.md: the accuracy table's indexes (its timings are the benchmark's)
     q("docs/performance.md", "| crank-angle engine, default | 5e-4 | {n} ({n}–{n}) | {n} | {n} | {n} | {n} % | {n} % | {n} % | {n} | yes |",
       *[TIMING] * 4, m("j_max"), m("t_start"), *[err(k) for k in ("j_max", "jerk", "speed", "t_start")]),
@@ -408,6 +449,21 @@ QUOTES: list[Quote] = [
       rec("damping optimum worst t_start", lambda: worst("docs/optimize_damping", "optimum t_start")),
       rec("optimum worst j_max", lambda: worst("docs/optimize", "optimum j_max")),
       rec("optimum worst t_start", lambda: worst("docs/optimize", "optimum t_start"))),
+    q("docs/optimize.md", "smoother at A and harsher at B–I ({n}–{n} against {n}–{n} m/s³)",
+      *span("docs/optimize/points.csv", "optimum j_max"), *span("docs/optimize/points.csv", "synthesis j_max")),
+    q("docs/optimize.md", "at A the map keeps the single setting ({n} m/s³ / {n} s)",
+      *[rec(f"the map at A: {c}", lambda c=c: column("docs/optimize/per_point.csv", f"ECU map {c}", "A")[0])
+        for c in ("j_max", "t_start")]),
+    q("docs/optimize.md", "at B–I it is {n}–{n} % smoother than the single setting ({n}–{n} against {n}–{n} m/s³)",
+      *smoother("docs/optimize/per_point.csv", "ECU map j_max", "single setting j_max"),
+      *span("docs/optimize/per_point.csv", "ECU map j_max"), *span("docs/optimize/per_point.csv", "single setting j_max")),
+    q("docs/optimize.md", "(synthesis {n}–{n})", *span("docs/optimize/per_point.csv", "synthesis j_max", "ABCDEFGHI")),
+    q("docs/optimize.md", "the map starts in {n}–{n} s where the single setting takes {n}–{n} s",
+      *span("docs/optimize/per_point.csv", "ECU map t_start", "ABCDEFGHI"),
+      *span("docs/optimize/per_point.csv", "single setting t_start")),
+    q("docs/optimize.md", "The synthesis with a damping of 30 ({n} / {n})",
+      rec("synthesis + damping 30, worst j_max", lambda: worst("docs/optimize_damping", "synthesis + damping 30 j_max")),
+      rec("synthesis + damping 30, worst t_start", lambda: worst("docs/optimize_damping", "synthesis + damping 30 t_start"))),
     q("docs/optimize.md", "At B the synthesis stays smoother ({n} against {n} m/s³)",
       rec("synthesis at B", lambda: point_row("docs/optimize_damping", "B", "synthesis j_max")),
       rec("damping optimum at B", lambda: point_row("docs/optimize_damping", "B", "optimum j_max"))),
