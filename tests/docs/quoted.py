@@ -108,8 +108,13 @@ def printed(argv: tuple, label: str, index: int) -> Value:
                  argv=tuple(argv))
 
 
-#: a number in a quote that no run gives (a timing of the benchmark, say): matched, not checked
-TIMING = Value("a timing (not checked)", None)
+def unchecked(what: str) -> Value:
+    """A number in a quote that no short run gives (a timing, a long fit's result): matched, not
+    checked."""
+    return Value(what, None)
+
+
+TIMING = unchecked("a timing")
 
 
 @dataclass(frozen=True)
@@ -408,6 +413,13 @@ QUOTES: list[Quote] = [
     # docs/trace.md: hevtwin compare's output on the shipped recording
     *[q("docs/trace.md", f"^{signal} NRMSE {{n}} % (tolerance 10 %)", printed(COMPARE, f"{signal} NRMSE", 0))
       for signal in ("a_vehicle_m_s2", "w_engine_rad_s", "T_mg1_Nm")],
+    *[q("docs/trace.md", f"^{key}{{pad}}= {{n}}{{pad}}+- {{n}}  (prior {{n}})",
+        unchecked("the trace fit's value"), unchecked("its standard error"),
+        rec(f"the calibrated {key}", lambda key=key: calibrated()[key]))
+      for key in ("data.driveline.tds.hysteresis_torque_Nm", "data.engine.ignition.cold_speed_rpm")],
+    q("docs/trace.md", "not identifiable from this recording (no influence on the mapped channels); left at {n}",
+      rec("the calibrated stop angle", lambda: calibrated()["data.driveline.tds.stop_angle_deg"])),
+    q("docs/trace.md", "(its largest twist is ~{n}°)", m("tds_twist_peak_deg", tol=0.5)),
     q("docs/trace.md", "^PASS engine_start.mf4 against the twin (baseline); offset {n} s",
       printed(COMPARE, "PASS engine_start.mf4 against the twin (baseline); offset", 0)),
     q("docs/trace.md", "^j_max twin {n}, recorded {n} error {n} % (tolerance 15 %)",
