@@ -363,6 +363,9 @@ QUOTES: list[Quote] = [
       targets_value("mg2_ratio_0_4 t_start error", lambda e: e["mg2_ratio_0_4", "t_start"])),
 
     # docs/validate.md
+    q("docs/validate.md", "At the shipped fit both exit 1: {n} of the {n} targets are within 10 %",
+      targets_value("targets within 10 %", lambda e: within(e, 10.0)),
+      rec("the number of targets", lambda: len(target_runs()))),
     q("docs/validate.md", "the {n} calibration targets (within 10 %, goal 5 %)",
       rec("the number of targets", lambda: len(target_runs()))),
 
