@@ -311,6 +311,12 @@ QUOTES: list[Quote] = [
       rec("runs of study_factors.toml", lambda: sensitivity_size()[1])),
 
     # docs/model.md
+    *[q("docs/model.md", f"| {row} | {{n}} | {{n}} |", published(t, "j_max"), published(t, "t_start"))
+      for row, t in (("baseline, cold (25 °C coolant)", "cold"), ("baseline, hot (85 °C coolant)", "hot"),
+                     ("torque compensation on", "compensation"), ("battery charge-power limit 15 kW", "charge_15kW"),
+                     ("battery charge-power limit 25 kW", "charge_25kW"),
+                     ("start condition point E (smallest jerk and start time of A–I)", "point_E"))],
+    q("docs/model.md", "| start condition point A (largest jerk of A–I) | {n} | — |", published("point_A", "j_max")),
     q("docs/model.md", "The fit lands on a long-travel damper (stop ≈ {n}°, ≈ {n} / {n} N·m/rad)",
       rec("the fitted stop angle", lambda: calibrated()["data.driveline.tds.stop_angle_deg"]),
       rec("the fitted stage-1 rate", lambda: calibrated()["data.driveline.tds.stage1_stiffness_Nm_rad"], tol=5.0),
