@@ -398,6 +398,7 @@ QUOTES: list[Quote] = [
       err("j_max"), err("jerk"), err("speed")),
 
     # docs/fmu.md: the mean engine, as the doc says
+    q("docs/fmu.md", "(the calibrated {n} Hz: it lags the zero-phase jerk", m("jerk_filter_Hz")),
     q("docs/fmu.md", "t_start is {n} s in both, and j_max from the FMU's `a_vehicle` through `twin.metrics` is {n} m/s³",
       m("t_start", MEAN), m("j_max", MEAN)),
 
