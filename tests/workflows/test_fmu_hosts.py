@@ -115,10 +115,11 @@ print("ok")
 
 
 def docs_example(marker: str) -> str:
-    """The indented code block of docs/fmu.md that contains ``marker``, as a script."""
+    """The code block of docs/fmu.md (fenced or indented) that contains ``marker``, as a script."""
     text = (ROOT / "docs" / "fmu.md").read_text()
-    blocks = re.findall(r"(?:^(?: {4}.*)?\n)+", text, flags=re.M)
-    found = [textwrap.dedent(b) for b in blocks if marker in b]
+    blocks = re.findall(r"^```python\n(.*?)^```", text, flags=re.M | re.S)
+    blocks += [textwrap.dedent(b) for b in re.findall(r"(?:^(?: {4}.*)?\n)+", text, flags=re.M)]
+    found = [b for b in blocks if marker in b]
     assert len(found) == 1, marker
     return found[0]
 
