@@ -44,3 +44,11 @@ def test_coverage_on_a_synthetic_truth_is_near_nominal():
     # 90 % nominal: of 15 intervals at least 10 (P < 1 % for an honest posterior to fall below),
     # which an overconfident posterior (no discrepancy term) does not reach
     assert c["parameter_coverage"] >= 10 / 15 and c["prediction_coverage"] >= 6 / 10
+
+
+def test_stuck_walkers_are_dropped_and_the_rest_kept():
+    rng = np.random.default_rng(2)
+    lp = rng.normal(-20.0, 1.0, size=(500, 12))
+    lp[:, 3] -= 40.0                                       # one walker stuck far below the others
+    keep = posterior.live_walkers(lp)
+    assert keep.sum() == 11 and not keep[3]

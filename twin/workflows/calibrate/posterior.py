@@ -201,16 +201,25 @@ def sample(prob: Problem, emu: Emulator, u_start: np.ndarray, walkers: int, step
                               moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)])
     s.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()    # reproducible
     s.run_mcmc(p0, steps, progress=False)
-    chain = s.get_chain(discard=burn)                       # (steps - burn, walkers, d)
+    keep = live_walkers(s.get_log_prob(discard=burn))
+    chain = s.get_chain(discard=burn)[:, keep]               # (steps - burn, kept walkers, d)
     import logging
     logging.getLogger("emcee").setLevel(logging.ERROR)      # a short chain's estimate: recorded below, not shouted
     tau = emcee.autocorr.integrated_time(chain, quiet=True)
-    diag = {"walkers": walkers, "steps": steps, "burn_in": burn,
-            "acceptance": float(np.mean(s.acceptance_fraction)),
+    diag = {"walkers": walkers, "steps": steps, "burn_in": burn, "walkers_dropped": int(walkers - keep.sum()),
+            "acceptance": float(np.mean(s.acceptance_fraction[keep])),
             "autocorr_time": [float(x) for x in tau],
-            "ess": [float(chain.shape[0] * walkers / x) for x in tau],
+            "ess": [float(chain.shape[0] * keep.sum() / x) for x in tau],
             "rhat": [float(x) for x in split_rhat(chain)]}
     return chain.reshape(-1, d), diag
+
+
+def live_walkers(log_prob: np.ndarray, gap: float = 10.0) -> np.ndarray:
+    """The walkers to keep (log_prob: steps x walkers after burn-in): a walker whose mean log
+    posterior lies more than ``gap`` below the median walker's is stuck in a region of negligible
+    mass (the ensemble's moves cannot pull it out) and would pose as a second mode."""
+    mean = log_prob.mean(axis=0)
+    return mean >= np.median(mean) - gap
 
 
 def split_rhat(chain: np.ndarray) -> np.ndarray:
@@ -255,6 +264,8 @@ def _sequential(prob, evaluate_points, u_first, design_n, round_n, rounds, walke
             log(f"round {r}: {what}, {need} points ({need * len(prob.targets)} runs)")
             ach += evaluate_points(new)
             us += new
+        if r + 1 < len(plan) and len(us) >= have + plan[r + 1][1]:
+            continue                           # the next round's points are in the design already
         X = np.array(us)
         rows = [prob.row(a) for a in ach]
         Y = np.array([y for y, _ in rows])
