@@ -377,8 +377,7 @@ def test_links_and_images_resolve(path):
 PATH = re.compile(r"(?<![\w./-])((?:twin|bodies|controllers|scenarios|tests|benchmarks|docs)/[\w./-]*[\w/])")
 #: named paths that are not files of the repository: what a command or test writes
 WRITTEN = ("tests/artifacts/",                  # the browser test's screenshots
-           "docs/validity",                     # an example --out folder
-           "scenarios/data/posterior.csv")      # hevtwin calibrate --posterior writes it (not shipped)
+           "docs/validity")                     # an example --out folder
 
 
 def named_paths(path: Path):

@@ -363,10 +363,11 @@ def test_pareto_figure_counts_what_it_draws_and_steps_its_front(folder):
               for j, t in zip(rng.uniform(30, 120, 40), rng.uniform(0.5, 1.4, 40))]
     trials += [{"A": (200.0, 1.6), "C": (50.0, 0.6)}] * 3                     # three trials at one point
     trials += [{"A": (40.0, end - 0.17), "C": (20.0, 0.5)}] * 2              # a start at A did not happen
-    spec = SimpleNamespace(objective="j_max", points=["A", "C"], uncertain=[], draws=1, title="Start settings",
+    spec = SimpleNamespace(objective="j_max", points=["A", "C"], uncertain=[], robust=None, draws=1, title="Start settings",
                            t_start_max=1.05, mode="pareto")
     ref = lambda pp: SimpleNamespace(per_point=lambda end: pp,                     # noqa: E731
-                                     worst=lambda end: (max(v[0] for v in pp.values()), max(v[1] for v in pp.values())))
+                                     worst=lambda end: (max(v[0] for v in pp.values()), max(v[1] for v in pp.values())),
+                                     no_start=lambda: {p: 1 for p, v in pp.items() if v[1] >= end - 0.3})
     refs = {"BC": ref({"A": (296.0, 2.08), "C": (108.0, 0.62)}), "synthesis": ref({"A": (37.6, end - 0.17)}),
             "optimum": ref({"A": (34.6, 0.885)})}
     with figure_check.checked() as found:
